@@ -1,0 +1,5 @@
+"""Allow ``python -m fcls_cli``."""
+
+from fcls_cli.cli import main
+
+main()

@@ -1,0 +1,196 @@
+"""The ``fcls`` command line: parse options, call the library, map errors to exit codes.
+
+Exit status: 0 success, 1 bad data (an input file), 2 usage (options,
+parameters, outputs). Every error is one line on stderr, without traceback.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+
+import click
+
+from fcls_cli import __version__
+from fcls_cli.errors import FclsError
+
+EPILOG_SIMULATE = """\b
+Examples:
+  fcls simulate -o run.h5
+  fcls simulate --reference turnaround --duration 30 --set sensors.tacho_noise=0.02 -o rig.h5
+  fcls simulate --preset spreeuwers1999 --set plant.integrator=euler -o euler.h5
+"""
+
+
+class CommandError(click.ClickException):
+    """A one-line error with its own exit status (1 data, 2 usage)."""
+
+    def __init__(self, message, exit_code):
+        super().__init__(message)
+        self.exit_code = exit_code
+
+    def show(self, file=None):
+        click.echo(f"fcls: error: {self.format_message()}", err=True)
+
+
+class FclsGroup(click.Group):
+    """Turns library errors into one-line messages; SIGTERM behaves like Ctrl-C."""
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except FclsError as exc:
+            raise CommandError(str(exc), exc.exit_code) from None
+        except click.UsageError as exc:
+            # click's own usage errors: keep them to one line as well
+            raise CommandError(exc.format_message(), 2) from None
+
+
+def _on_sigterm(signum, frame):
+    raise KeyboardInterrupt
+
+
+class Verbosity:
+    """-q/-v setting shared by the subcommands."""
+
+    def __init__(self, level):
+        self.level = level
+
+    def info(self, message):
+        if self.level >= 1:
+            click.echo(message, err=True)
+
+    def result(self, message):
+        if self.level >= 0:
+            click.echo(message)
+
+    def debug(self, message):
+        if self.level >= 2:
+            click.echo(message, err=True)
+
+
+@click.group(cls=FclsGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, "--version", prog_name="fcls")
+@click.option("-v", "--verbose", count=True, help="More messages (repeatable).")
+@click.option("-q", "--quiet", is_flag=True, help="Only errors.")
+@click.pass_context
+def main(ctx, verbose, quiet):
+    """Friction compensation analysis for the Fokker Control Loading System stick.
+
+    SI units at the motor shaft everywhere. Shell completion:
+    eval "$(_FCLS_COMPLETE=bash_source fcls)"
+    """
+    signal.signal(signal.SIGTERM, _on_sigterm)
+    ctx.obj = Verbosity(-1 if quiet else verbose)
+
+
+def _progress(n_total, verbosity):
+    """A progress callback for long runs on a terminal, else None."""
+    if verbosity.level < 0 or not sys.stderr.isatty() or n_total < 500_000:
+        return None, None
+    bar = click.progressbar(length=n_total, label="simulating", file=sys.stderr)
+    state = {"done": 0}
+
+    def update(done):
+        bar.update(done - state["done"])
+        state["done"] = done
+
+    return bar, update
+
+
+def run_options(f):
+    """Options shared by simulate and compensate for building a run configuration."""
+    opts = [
+        click.option("--preset", default="fcls2001", show_default=True,
+                     help="Parameter preset: fcls2001 or spreeuwers1999."),
+        click.option("--set", "sets", multiple=True, metavar="SECTION.KEY=VALUE",
+                     help="Set one configuration key (repeatable; see `fcls keys`)."),
+        click.option("--config", "config_file", type=click.Path(dir_okay=False),
+                     help="TOML file with the same sections and keys as --set."),
+        click.option("--params", "params_file", type=click.Path(dir_okay=False),
+                     help="Plant parameters: a [plant] table (as `fcls identify` writes)."),
+        click.option("--seed", type=int, default=None, help="Random seed (default 0)."),
+    ]
+    for opt in reversed(opts):
+        f = opt(f)
+    return f
+
+
+@main.command(epilog=EPILOG_SIMULATE)
+@run_options
+@click.option("--reference", default=None, help="Reference: sine, turnaround, triangle, log.")
+@click.option("--duration", type=float, default=None, help="Run length in s (default 20).")
+@click.option("--compensator", default=None, help="Compensator name (default none).")
+@click.option("--title", default="", help="Free text stored in the log.")
+@click.option("-o", "--output", "out", required=True, type=click.Path(dir_okay=False),
+              help="Output log (HDF5).")
+@click.option("--force", is_flag=True, help="Overwrite an existing output.")
+@click.pass_obj
+def simulate(v, preset, sets, config_file, params_file, seed, reference, duration, compensator,
+             title, out, force):
+    """Simulate the stick under the 1 kHz PI loop and write a log."""
+    from fcls_cli import runner
+
+    cfg = runner.build_config(preset, reference, duration, sets, config_file, params_file, seed,
+                              compensator)
+    n = int(round(cfg["run"]["duration"] * cfg["run"]["sample_rate_hz"]))
+    bar, update = _progress(n, v)
+    try:
+        result = runner.run_simulation(cfg, out, force=force, title=title, progress=update)
+    finally:
+        if bar is not None:
+            bar.render_finish()
+    bump = runner.quick_metrics(result)
+    line = f"wrote {out}: {result.duration:.3f} s, compensator {result.attrs['compensator']}"
+    if bump is not None:
+        line += f", median reversal bump {bump:.4g} rad/s"
+    v.result(line)
+    for ev in result.events:
+        v.result(f"run stopped at t = {ev['t']:.4f} s: {ev['reason']}")
+
+
+@main.command()
+@click.argument("log", type=click.Path(dir_okay=True))
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+@click.pass_obj
+def info(v, log, as_json):
+    """Print a summary of a log: source, duration, signals with units and range, config.
+
+    \b
+    Example:
+      fcls info run.h5
+    """
+    from fcls_cli import log as logmod
+
+    s = logmod.summary(logmod.read_log(log))
+    if as_json:
+        click.echo(json.dumps(s, indent=2, sort_keys=True, default=str))
+        return
+    click.echo(f"file:         {s['file']}")
+    click.echo(f"source:       {s['source']}")
+    if s["title"]:
+        click.echo(f"title:        {s['title']}")
+    click.echo(f"producer:     {s['producer']}  created {s['created_utc']}")
+    click.echo(f"compensator:  {s['compensator']}")
+    click.echo(f"samples:      {s['samples']} at {s['sample_rate_hz']:g} Hz "
+               f"({s['duration_s']:.3f} s)")
+    if s["parent"]:
+        click.echo(f"parent:       {s['parent']}")
+    click.echo("signals:")
+    for row in s["signals"]:
+        click.echo(f"  {row['name']:<24} {row['units']:<8} "
+                   f"[{row['min']:.6g}, {row['max']:.6g}]")
+    for ev in s["events"]:
+        click.echo(f"event:        t = {ev['t']:.4f} s: {ev['reason']}")
+    click.echo("config:")
+    click.echo(json.dumps(s["config"], indent=2, sort_keys=True))
+
+
+@main.command()
+def keys():
+    """List every configuration section and key, with defaults and units."""
+    from fcls_cli.config import PRESETS, describe_keys
+
+    click.echo(describe_keys())
+    click.echo("presets: " + ", ".join(f"{k} ({p['doc']})" for k, p in PRESETS.items()))

@@ -1,0 +1,407 @@
+"""The HDF5 log (spec ``log-format.md``): writer and validating reader.
+
+The only module that knows HDF5. Every write goes to a temporary file in the
+target directory that is renamed into place when complete, so an interrupted
+run never leaves a truncated log under the final name.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import hashlib
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from fcls_cli.errors import DataError, UsageError
+
+FORMAT = "fcls-log"
+FORMAT_VERSION = 1
+SOURCES = ("simulation", "rig", "replay")
+
+# Known signal names and their units (spec log-format.md).
+SIGNAL_UNITS = {
+    "t": "s", "v_ref": "rad/s", "x_m": "rad", "v_m": "rad/s", "u": "V", "u_fb": "V",
+    "u_comp": "V", "x_ref": "rad", "a_ref": "rad/s^2", "force": "N", "x": "rad",
+    "v": "rad/s", "z": "rad", "friction": "N m",
+}
+# Units any other dataset may carry.
+KNOWN_UNITS = {"s", "rad", "rad/s", "rad/s^2", "V", "A", "N", "N m", "N m/rad", "N m s/rad",
+               "kg m^2", "N m/V", "V s/rad", "V/rad", "1", "", "count", "Hz"}
+REQUIRED = ("t", "x_m", "v_m", "u")
+# Required unless the log is a rig import, which may lack what the rig did not record.
+REQUIRED_UNLESS_RIG = ("v_ref", "u_fb", "u_comp")
+CHUNK = 1 << 20
+_COMPRESS = {"compression": "gzip", "compression_opts": 1, "shuffle": True}
+
+
+@dataclass
+class Log:
+    """One run's log in memory.
+
+    Attributes
+    ----------
+    attrs : dict
+        Root attributes (``source``, ``sample_rate_hz``, ``title``, ``compensator``,
+        ``config`` as JSON text, ``parent``, ...).
+    signals, units : dict
+        ``/signals`` datasets (name -> 1-D float64 array) and their units.
+    traces, trace_units : dict
+        ``/compensator`` estimate traces, same length as the signals.
+    state : dict
+        ``/compensator/state``: what a compensator needs to continue (weights).
+    events : list of dict
+        ``{"t": s, "reason": str}`` for safeguard trips and divergence.
+    config : dict or None
+        The parsed configuration.
+    path : Path or None
+        Where the log was read from.
+    """
+
+    attrs: dict
+    signals: dict
+    units: dict
+    traces: dict = field(default_factory=dict)
+    trace_units: dict = field(default_factory=dict)
+    state: dict = field(default_factory=dict)
+    events: list = field(default_factory=list)
+    config: dict | None = None
+    path: Path | None = None
+
+    @property
+    def n(self):
+        """Number of samples."""
+        return len(self.signals["t"])
+
+    @property
+    def duration(self):
+        """Run length in s (``N / sample_rate_hz``)."""
+        return self.n / float(self.attrs["sample_rate_hz"])
+
+    def to_hdf5(self, path, created_utc=None):
+        """Write the log atomically to ``path`` (see :func:`write_log`)."""
+        write_log(self, path, created_utc=created_utc)
+
+    def require(self, names, purpose):
+        """Raise DataError naming the first missing signal that ``purpose`` needs."""
+        for name in names:
+            if name not in self.signals:
+                where = self.path if self.path is not None else "log"
+                raise DataError(f"{where}: no signal {name!r} (needed {purpose})")
+
+
+def utc_now():
+    """Current time as ISO 8601 UTC, to the second."""
+    return _dt.datetime.now(_dt.UTC).replace(microsecond=0).isoformat()
+
+
+def sha256(path):
+    """SHA-256 of a file's bytes, hex."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def check_output(path, force):
+    """Refuse an output whose directory is missing, or that exists without ``force``."""
+    path = Path(path)
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise UsageError(f"{path}: output directory {parent} does not exist")
+    if path.exists() and not force:
+        raise UsageError(f"{path}: exists; use --force to overwrite")
+    if path.is_dir():
+        raise UsageError(f"{path}: is a directory")
+
+
+@contextlib.contextmanager
+def atomic_output(path):
+    """Yield a temporary path beside ``path``; rename it to ``path`` on success.
+
+    The temporary file is removed on any exception, KeyboardInterrupt and
+    SystemExit included.
+    """
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+
+
+def _dataset(group, name, data, units):
+    data = np.ascontiguousarray(data, dtype=np.float64)
+    opts = dict(_COMPRESS)
+    if data.size >= 1024:
+        opts["chunks"] = (min(len(data), 65536),) + data.shape[1:]
+    else:
+        opts = {}
+    ds = group.create_dataset(name, data=data, track_times=False, **opts)
+    ds.attrs["units"] = units
+    return ds
+
+
+def write_log(log, path, created_utc=None):
+    """Write ``log`` to ``path`` via a temporary file renamed when complete.
+
+    Parameters
+    ----------
+    log : Log
+    path : path-like
+    created_utc : str, optional
+        Timestamp to record (default: now). Everything else is a function of
+        the log's content, so equal logs give equal files but for this.
+    """
+    with atomic_output(path) as tmp:
+        with h5py.File(tmp, "w", track_order=True) as f:
+            f.attrs["fcls_format"] = FORMAT
+            f.attrs["fcls_format_version"] = FORMAT_VERSION
+            f.attrs["created_utc"] = created_utc or utc_now()
+            for key in ("source", "producer", "title", "compensator", "config", "parent"):
+                if key in log.attrs:
+                    f.attrs[key] = str(log.attrs[key])
+            f.attrs["sample_rate_hz"] = float(log.attrs["sample_rate_hz"])
+            sig = f.create_group("signals", track_order=True)
+            for name, data in log.signals.items():
+                _dataset(sig, name, data, log.units.get(name, SIGNAL_UNITS.get(name, "")))
+            comp = f.create_group("compensator", track_order=True)
+            for name, data in log.traces.items():
+                _dataset(comp, name, data, log.trace_units.get(name, ""))
+            if log.state:
+                st = comp.create_group("state", track_order=True)
+                for name, data in log.state.items():
+                    arr = np.atleast_1d(np.asarray(data, dtype=np.float64))
+                    st.create_dataset(name, data=arr, track_times=False)
+            ev = f.create_group("events", track_order=True)
+            if log.events:
+                ds = ev.create_dataset("t", data=np.array([e["t"] for e in log.events]),
+                                       track_times=False)
+                ds.attrs["units"] = "s"
+                ev.create_dataset("reason", data=[e["reason"] for e in log.events],
+                                  dtype=h5py.string_dtype(), track_times=False)
+
+
+def _attr_str(f, key, path, required=True):
+    if key not in f.attrs:
+        if required:
+            raise DataError(f"{path}: attribute {key!r} missing")
+        return None
+    value = f.attrs[key]
+    if isinstance(value, bytes):
+        try:
+            value = value.decode("utf-8")
+        except UnicodeDecodeError:
+            raise DataError(f"{path}: attribute {key!r} is not UTF-8 text") from None
+    if not isinstance(value, str):
+        raise DataError(f"{path}: attribute {key!r} must be text, got {type(value).__name__}")
+    return value
+
+
+def _read_1d(ds, path, label, n=None):
+    if not isinstance(ds, h5py.Dataset):
+        raise DataError(f"{path}: {label} is not a dataset")
+    if ds.ndim != 1:
+        raise DataError(f"{path}: {label} must be 1-D, has shape {ds.shape}")
+    if ds.dtype.kind not in "fiu":
+        raise DataError(f"{path}: {label} must be numeric, has dtype {ds.dtype}")
+    if n is not None and ds.shape[0] != n:
+        raise DataError(f"{path}: {label} has {ds.shape[0]} samples, t has {n}")
+    out = np.empty(ds.shape[0], dtype=np.float64)
+    for i in range(0, ds.shape[0], CHUNK):
+        block = ds[i:i + CHUNK]
+        out[i:i + len(block)] = block
+    if not np.all(np.isfinite(out)):
+        bad = int(np.flatnonzero(~np.isfinite(out))[0])
+        raise DataError(f"{path}: {label} has a non-finite value at sample {bad}")
+    return out
+
+
+def _units(ds, path, label, expected=None):
+    units = ds.attrs.get("units")
+    if units is None:
+        raise DataError(f"{path}: {label} has no 'units' attribute")
+    if isinstance(units, bytes):
+        units = units.decode("utf-8", "replace")
+    if not isinstance(units, str):
+        raise DataError(f"{path}: {label} 'units' attribute must be text")
+    if expected is not None and units != expected:
+        raise DataError(f"{path}: {label} has units {units!r}, expected {expected!r}")
+    if expected is None and units not in KNOWN_UNITS:
+        raise DataError(f"{path}: {label} has unknown units {units!r}")
+    return units
+
+
+def read_log(path, signals=None):
+    """Read and validate a log.
+
+    Parameters
+    ----------
+    path : path-like
+    signals : iterable of str, optional
+        Load only these signals (plus ``t``); all are still validated.
+
+    Returns
+    -------
+    Log
+
+    Raises
+    ------
+    DataError
+        With a one-line message naming the file and the item.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise DataError(f"{path}: no such file")
+    if path.is_dir():
+        raise DataError(f"{path}: is a directory, not a log")
+    try:
+        ok = h5py.is_hdf5(path)
+    except OSError as exc:
+        raise DataError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    if not ok:
+        raise DataError(f"{path}: not an HDF5 file")
+    try:
+        with h5py.File(path, "r") as f:
+            return _read(f, path, signals)
+    except DataError:
+        raise
+    except (OSError, KeyError, ValueError, TypeError, RuntimeError) as exc:
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise DataError(f"{path}: damaged HDF5 file ({msg})") from None
+
+
+def _read(f, path, wanted):
+    fmt = _attr_str(f, "fcls_format", path)
+    if fmt != FORMAT:
+        raise DataError(f"{path}: fcls_format is {fmt!r}, expected {FORMAT!r}")
+    if "fcls_format_version" not in f.attrs:
+        raise DataError(f"{path}: attribute 'fcls_format_version' missing")
+    version = f.attrs["fcls_format_version"]
+    if not isinstance(version, int | np.integer) or int(version) != FORMAT_VERSION:
+        raise DataError(f"{path}: fcls_format_version {version!r} is not supported "
+                        f"(this fcls reads version {FORMAT_VERSION})")
+    attrs = {}
+    for key in ("source", "created_utc", "producer", "title", "compensator", "config"):
+        attrs[key] = _attr_str(f, key, path, required=key in ("source", "config"))
+    parent = _attr_str(f, "parent", path, required=False)
+    if parent is not None:
+        attrs["parent"] = parent
+    if attrs["source"] not in SOURCES:
+        raise DataError(f"{path}: source {attrs['source']!r} is not one of {', '.join(SOURCES)}")
+    rate = f.attrs.get("sample_rate_hz")
+    try:
+        rate = float(rate)
+    except (TypeError, ValueError):
+        raise DataError(f"{path}: sample_rate_hz missing or not a number") from None
+    if not (math.isfinite(rate) and rate > 0):
+        raise DataError(f"{path}: sample_rate_hz must be a positive number, got {rate!r}")
+    attrs["sample_rate_hz"] = rate
+    try:
+        config = json.loads(attrs["config"])
+    except (json.JSONDecodeError, TypeError):
+        raise DataError(f"{path}: config attribute is not JSON") from None
+    if not isinstance(config, dict):
+        raise DataError(f"{path}: config attribute must be a JSON object")
+    from fcls_cli.config import from_json  # config depends on nothing in this module
+
+    config = from_json(attrs["config"])
+    if "signals" not in f or not isinstance(f["signals"], h5py.Group):
+        raise DataError(f"{path}: group /signals missing")
+    sig = f["signals"]
+    required = list(REQUIRED)
+    if attrs["source"] != "rig":
+        required += REQUIRED_UNLESS_RIG
+    for name in required:
+        if name not in sig:
+            raise DataError(f"{path}: /signals/{name} missing")
+    t = _read_1d(sig["t"], path, "/signals/t")
+    _units(sig["t"], path, "/signals/t", "s")
+    n = len(t)
+    if n < 2:
+        raise DataError(f"{path}: /signals/t has {n} samples; need at least 2")
+    dtt = np.diff(t)
+    expected = 1.0 / rate
+    if np.any(dtt <= 0):
+        raise DataError(f"{path}: /signals/t is not increasing (sample "
+                        f"{int(np.flatnonzero(dtt <= 0)[0]) + 1})")
+    if np.max(np.abs(dtt - expected)) > 1e-6 * expected + 1e-9 * max(abs(t[-1]), 1.0):
+        raise DataError(f"{path}: /signals/t is not uniform at 1/sample_rate_hz = {expected:g} s")
+    signals, units = {"t": t}, {"t": "s"}
+    for name in sig:
+        if name == "t":
+            continue
+        ds = sig[name]
+        label = f"/signals/{name}"
+        if not isinstance(ds, h5py.Dataset):
+            raise DataError(f"{path}: {label} is not a dataset")
+        units[name] = _units(ds, path, label, SIGNAL_UNITS.get(name))
+        data = _read_1d(ds, path, label, n)
+        if wanted is None or name in wanted:
+            signals[name] = data
+    traces, trace_units, state = {}, {}, {}
+    if "compensator" in f:
+        comp = f["compensator"]
+        if not isinstance(comp, h5py.Group):
+            raise DataError(f"{path}: /compensator is not a group")
+        for name in comp:
+            obj = comp[name]
+            if name == "state" and isinstance(obj, h5py.Group):
+                for key in obj:
+                    st = obj[key]
+                    if not isinstance(st, h5py.Dataset) or st.dtype.kind not in "fiu":
+                        raise DataError(f"{path}: /compensator/state/{key} must be numeric")
+                    state[key] = np.asarray(st[()], dtype=np.float64)
+                continue
+            label = f"/compensator/{name}"
+            trace_units[name] = _units(obj, path, label) if isinstance(obj, h5py.Dataset) \
+                else None
+            traces[name] = _read_1d(obj, path, label, n)
+    events = []
+    if "events" in f and isinstance(f["events"], h5py.Group) and "t" in f["events"]:
+        ev = f["events"]
+        try:
+            times = np.atleast_1d(np.asarray(ev["t"][()], dtype=float))
+            reasons = [r.decode() if isinstance(r, bytes) else str(r)
+                       for r in np.atleast_1d(ev["reason"][()])]
+        except (KeyError, ValueError, TypeError):
+            raise DataError(f"{path}: /events is malformed") from None
+        events = [{"t": float(a), "reason": b} for a, b in zip(times, reasons, strict=False)]
+    return Log(attrs=attrs, signals=signals, units=units, traces=traces,
+               trace_units=trace_units, state=state, events=events, config=config, path=path)
+
+
+def summary(log):
+    """Plain-data summary of a log (for ``fcls info``)."""
+    rows = []
+    for name, data in log.signals.items():
+        rows.append({"name": name, "units": log.units.get(name, ""), "min": float(data.min()),
+                     "max": float(data.max())})
+    for name, data in log.traces.items():
+        rows.append({"name": f"compensator/{name}", "units": log.trace_units.get(name) or "",
+                     "min": float(data.min()) if len(data) else 0.0,
+                     "max": float(data.max()) if len(data) else 0.0})
+    return {
+        "file": str(log.path) if log.path else "",
+        "source": log.attrs.get("source"),
+        "title": log.attrs.get("title") or "",
+        "created_utc": log.attrs.get("created_utc") or "",
+        "producer": log.attrs.get("producer") or "",
+        "compensator": log.attrs.get("compensator") or "",
+        "sample_rate_hz": log.attrs["sample_rate_hz"],
+        "samples": log.n,
+        "duration_s": log.duration,
+        "parent": log.attrs.get("parent", ""),
+        "signals": rows,
+        "events": log.events,
+        "config": log.config,
+    }

@@ -1,0 +1,357 @@
+"""The 1 kHz closed loop: reference -> PI -> compensator -> plant -> sensors.
+
+This is the only module that wires a run together. The loop itself is one
+compiled kernel (:func:`run_loop`); the compensator and the load torque are
+passed to it as function pointers of a fixed signature, so the same compiled
+loop runs every compensator. :func:`simulate` builds a run from a validated
+configuration and returns a :class:`SimulationResult`.
+
+At sample k (spec model.md, the rig's "Original Controller"):
+
+    e_k     = v_ref_k - v_m_k
+    u_fb_k  = K e_k + I_k
+    I_{k+1} = clip(tame_I I_k + (K T / tau_I) e_k, -anti_windup, +anti_windup)
+    u_k     = clip(u_fb_k + u_comp_k, u_min, u_max)
+
+then the plant is advanced over one sample with ``u_k`` held (or ``u_{k-1}``
+with the one-sample actuation delay).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numba as nb
+import numpy as np
+from numba import types
+
+from fcls_cli import __version__
+from fcls_cli.compensators import COMPENSATORS
+from fcls_cli.compensators.base import (
+    COMP_FT,
+    IN_AREF,
+    IN_DT,
+    IN_T,
+    IN_UFB,
+    IN_VM,
+    IN_VREF,
+    IN_XM,
+    IN_XREF,
+    N_IN,
+)
+from fcls_cli.config import to_json
+from fcls_cli.log import Log
+from fcls_cli.model import friction
+from fcls_cli.model.plant import (
+    L_CONST,
+    L_RIPPLE_AMP,
+    L_RIPPLE_FREQ,
+    L_RIPPLE_PHASE,
+    L_SPRING_K,
+    L_SPRING_RATE,
+    L_SPRING_X0,
+    LOAD_FT,
+    N_LOAD,
+    builtin_load,
+    drift_scale,
+    friction_now,
+    plant_step,
+)
+from fcls_cli.references import REFERENCES, ReferenceSignals
+
+SIGNALS = (
+    ("t", "s"), ("v_ref", "rad/s"), ("x_ref", "rad"), ("a_ref", "rad/s^2"), ("x_m", "rad"),
+    ("v_m", "rad/s"), ("u", "V"), ("u_fb", "V"), ("u_comp", "V"), ("x", "rad"),
+    ("v", "rad/s"), ("z", "rad"), ("friction", "N m"),
+)
+(S_T, S_VREF, S_XREF, S_AREF, S_XM, S_VM, S_U, S_UFB, S_UCOMP, S_X, S_V, S_Z,
+ S_F) = range(len(SIGNALS))
+
+# Controller vector
+C_DT, C_K, C_TAUI, C_AW, C_TAME, C_UMIN, C_UMAX, C_DELAY, C_MODE, C_KX, C_MULT = range(11)
+MODES = {"velocity": 0, "position": 1, "open_loop": 2}
+# Sensor vector
+E_RES, E_GAIN, E_OFFSET, E_FTAU = range(4)
+# Safeguard vector
+G_ENABLED, G_XLIM, G_VLIM = range(3)
+# Loop state vector: PI integrator, tacho filter, previous u, plant x v z
+L_I, L_VF, L_UPREV, L_X, L_V, L_Z = range(6)
+N_LOOPSTATE = 6
+
+EVENTS = {
+    1: "safeguard: position limit",
+    2: "safeguard: velocity limit",
+    3: "diverged: plant state not finite",
+    4: "diverged: compensator output not finite",
+}
+
+F8 = types.float64
+A1 = types.float64[:]
+A2 = types.float64[:, :]
+LOOP_SIG = types.void(types.int64, types.int64, A1, A1, A1, A1, A2, A1, A1, LOAD_FT, A1,
+                      COMP_FT, A1, A1, A2, A2, A1, A1)
+
+
+@nb.njit(cache=True)
+def _measure(sens_p, x, v, noise, vf, first, hstep):
+    """Encoder and tacho: returns ``(x_m, v_m, filter state)``."""
+    res = sens_p[E_RES]
+    xm = res * math.floor(x / res + 0.5) if res > 0.0 else x
+    vraw = sens_p[E_GAIN] * v + sens_p[E_OFFSET] + noise
+    ftau = sens_p[E_FTAU]
+    if ftau > 0.0:
+        if first:
+            vf = vraw
+        else:
+            vf += (1.0 - math.exp(-hstep / ftau)) * (vraw - vf)  # exact for a held input
+        return xm, vf, vf
+    return xm, vraw, vf
+
+
+@nb.njit(LOOP_SIG, cache=True)
+def run_loop(k0, k1, plant_p, ctrl_p, sens_p, safe_p, refs, u_ff, noise, load_fn, load_p,
+             comp_fn, comp_p, comp_s, comp_tr, out, ls, ev):
+    """Run samples ``k0 <= k < k1`` of the closed loop, resumable from ``ls``.
+
+    ``ev`` returns ``[samples done, event code, event time]``; a non-zero
+    event stops the run after recording its sample.
+    """
+    n = out.shape[0]
+    dt = ctrl_p[C_DT]
+    mult = int(ctrl_p[C_MULT])
+    h = dt / mult
+    K, tau_i, aw, tame = ctrl_p[C_K], ctrl_p[C_TAUI], ctrl_p[C_AW], ctrl_p[C_TAME]
+    umin, umax = ctrl_p[C_UMIN], ctrl_p[C_UMAX]
+    delay = ctrl_p[C_DELAY] != 0.0
+    mode = int(ctrl_p[C_MODE])
+    kx = ctrl_p[C_KX]
+    have_noise = noise.shape[0] > 0
+    ntr = comp_tr.shape[1]
+    tr = np.zeros(max(ntr, 1))
+    inp = np.zeros(N_IN)
+    inp[IN_DT] = h
+    st = np.empty(3)
+    st[0], st[1], st[2] = ls[L_X], ls[L_V], ls[L_Z]
+    integ, vf, uprev = ls[L_I], ls[L_VF], ls[L_UPREV]
+    km = plant_p[friction.P_KM]
+    ev[0] = k0
+    for k in range(k0, k1):
+        t = k * dt
+        scale = drift_scale(plant_p, t)
+        nz = noise[k] if have_noise else 0.0
+        xm, vm, vf = _measure(sens_p, st[0], st[1], nz, vf, k == 0, h)
+        vr, xr, ar = refs[0, k], refs[1, k], refs[2, k]
+        # PI velocity loop (position mode: a P position loop sets the velocity command)
+        if mode == 2:
+            ufb = 0.0
+        else:
+            vcmd = vr + kx * (xr - xm) if mode == 1 else vr
+            e = vcmd - vm
+            ufb = K * e + integ
+            integ = min(max(tame * integ + K * dt / tau_i * e, -aw), aw)
+        code = 0
+        for j in range(mult):
+            tj = t + j * h
+            if j > 0:
+                xm, vm, vf = _measure(sens_p, st[0], st[1], nz, vf, False, h)
+                if k + 1 < n:
+                    f = j / mult
+                    vr = refs[0, k] + f * (refs[0, k + 1] - refs[0, k])
+                    xr = refs[1, k] + f * (refs[1, k + 1] - refs[1, k])
+                    ar = refs[2, k] + f * (refs[2, k + 1] - refs[2, k])
+            inp[IN_T], inp[IN_VREF], inp[IN_XREF], inp[IN_AREF] = tj, vr, xr, ar
+            inp[IN_XM], inp[IN_VM], inp[IN_UFB] = xm, vm, ufb
+            uc = comp_fn(comp_p, comp_s, inp, tr)
+            if not math.isfinite(uc):
+                code = 4
+                uc = 0.0
+            u = min(max(ufb + uc + u_ff[k], umin), umax)
+            ua = uprev if delay else u
+            uprev = u
+            if j == 0:
+                for i in range(ntr):
+                    comp_tr[k, i] = tr[i]
+                row = out[k]
+                row[S_T], row[S_VREF], row[S_XREF], row[S_AREF] = t, vr, xr, ar
+                row[S_XM], row[S_VM], row[S_U], row[S_UFB], row[S_UCOMP] = xm, vm, u, ufb, uc
+                row[S_X], row[S_V], row[S_Z] = st[0], st[1], st[2]
+                T = km * ua - load_fn(load_p, t, st[0], st[1])
+                row[S_F] = friction_now(plant_p, st, T, scale)
+                if safe_p[G_ENABLED] != 0.0:
+                    if abs(xm) > safe_p[G_XLIM]:
+                        code = 1
+                    elif abs(vm) > safe_p[G_VLIM]:
+                        code = 2
+            if code != 0:
+                break
+            plant_step(plant_p, st, ua, tj, h, scale, load_fn, load_p)
+        if code == 0 and not (math.isfinite(st[0]) and math.isfinite(st[1])
+                              and math.isfinite(st[2])):
+            code = 3
+        ev[0] = k + 1
+        if code != 0:
+            ev[1] = code
+            ev[2] = t
+            break
+    ls[L_I], ls[L_VF], ls[L_UPREV] = integ, vf, uprev
+    ls[L_X], ls[L_V], ls[L_Z] = st[0], st[1], st[2]
+
+
+class SimulationResult(Log):
+    """One run: signals, compensator traces, events and the configuration.
+
+    A :class:`fcls_cli.log.Log` built by :func:`simulate`; ``to_hdf5(path)``
+    writes it. Signals are in ``signals`` (name -> array) with ``units``;
+    estimates in ``traces``; the compensator's final state in ``state``.
+    """
+
+    @property
+    def diverged(self):
+        """The first divergence or safeguard event, or None."""
+        return self.events[0] if self.events else None
+
+
+def pack_controller(ctrl, dt, mode):
+    """Controller vector for the kernel."""
+    c = np.zeros(11)
+    c[C_DT], c[C_K], c[C_TAUI], c[C_AW] = dt, ctrl["K"], ctrl["tau_I"], ctrl["anti_windup"]
+    c[C_TAME], c[C_UMIN], c[C_UMAX] = ctrl["tame_I"], ctrl["u_min"], ctrl["u_max"]
+    c[C_DELAY] = 1.0 if ctrl["delay"] else 0.0
+    c[C_MODE] = MODES[mode]
+    c[C_KX] = ctrl["Kx"]
+    c[C_MULT] = ctrl["comp_rate"]
+    return c
+
+
+def pack_sensors(sens, dt):
+    """Sensor vector for the kernel."""
+    return np.array([sens["encoder_resolution"], sens["tacho_gain"], sens["tacho_offset"],
+                     sens["tacho_filter_tau"]])
+
+
+def pack_load(dist):
+    """Built-in load parameters."""
+    lp = np.zeros(N_LOAD)
+    lp[L_CONST] = dist["load_torque"]
+    lp[L_SPRING_K], lp[L_SPRING_X0], lp[L_SPRING_RATE] = (
+        dist["spring_k"], dist["spring_x0"], dist["spring_rate"])
+    lp[L_RIPPLE_AMP], lp[L_RIPPLE_FREQ], lp[L_RIPPLE_PHASE] = (
+        dist["ripple_amplitude"], dist["ripple_frequency"], dist["ripple_phase"])
+    return lp
+
+
+def pack_plant(cfg):
+    """Plant vector including drift."""
+    p = friction.pack(cfg["plant"])
+    dist = cfg["disturbances"]
+    p[friction.P_DRIFT_KIND] = friction.DRIFTS[dist["drift"]]
+    p[friction.P_DRIFT_AMT] = dist["drift_amount"]
+    tau = dist["drift_tau"]
+    p[friction.P_DRIFT_TAU] = tau if tau > 0.0 else cfg["run"]["duration"]
+    return p
+
+
+def sample_times(cfg):
+    """Sample times of a run: ``k / sample_rate_hz`` for ``k < N``."""
+    fs = cfg["run"]["sample_rate_hz"]
+    n = int(round(cfg["run"]["duration"] * fs))
+    return np.arange(max(n, 1)) / fs
+
+
+def build_reference(cfg, t, reference_signals=None):
+    """The run's reference (a given one, e.g. a replayed log, or the configured generator)."""
+    if reference_signals is not None:
+        return reference_signals
+    ref = REFERENCES[cfg["reference"]["name"]]
+    return ref.build(cfg["reference"], t)
+
+
+def simulate(cfg, reference=None, comp_state=None, load=None, progress=None, chunk=200_000,
+             title=""):
+    """Run one closed-loop simulation.
+
+    Parameters
+    ----------
+    cfg : dict
+        Validated configuration (:class:`fcls_cli.config.ConfigBuilder`).
+    reference : ReferenceSignals, optional
+        Use these reference samples instead of the configured generator.
+    comp_state : dict, optional
+        Saved compensator state to continue from (learned weights).
+    load : tuple (kernel, params), optional
+        A numba function ``load(params, t, x, v) -> N m`` with signature
+        :data:`fcls_cli.model.plant.LOAD_SIG`, replacing the built-in load.
+    progress : callable, optional
+        Called with the number of samples done after each chunk.
+    chunk : int
+        Samples per kernel call (a chunk boundary is where Ctrl-C is seen).
+    title : str
+        Free text stored with the log.
+
+    Returns
+    -------
+    SimulationResult
+    """
+    t = sample_times(cfg)
+    dt = 1.0 / cfg["run"]["sample_rate_hz"]
+    n = len(t)
+    ref = build_reference(cfg, t, reference)
+    comp_cls = COMPENSATORS[cfg["compensator"]["name"]]
+    comp = comp_cls(cfg["compensator"], cfg["plant"], dt, ref.period)
+    if comp_state:
+        comp.load_state(comp_state)
+    comp_p, comp_s = comp.pack()
+    plant_p = pack_plant(cfg)
+    ctrl_p = pack_controller(cfg["controller"], dt, ref.mode)
+    sens_p = pack_sensors(cfg["sensors"], dt)
+    safe = cfg["safeguard"]
+    safe_p = np.array([1.0 if safe["enabled"] else 0.0, safe["x_limit"], safe["v_limit"]])
+    refs = np.ascontiguousarray(np.vstack([ref.v_ref, ref.x_ref, ref.a_ref]), dtype=float)
+    noise = tacho_noise(cfg, n)
+    load_fn, load_p = (builtin_load, pack_load(cfg["disturbances"])) if load is None else load
+    out = np.zeros((n, len(SIGNALS)))
+    comp_tr = np.zeros((n, len(comp.trace)))
+    ls = np.zeros(N_LOOPSTATE)
+    ev = np.zeros(3)
+    done = 0
+    while done < n:
+        k1 = min(done + chunk, n)
+        run_loop(done, k1, plant_p, ctrl_p, sens_p, safe_p, refs, np.asarray(ref.u_ff, float),
+                 noise, load_fn, load_p, comp.kernel, comp_p, comp_s, comp_tr, out, ls, ev)
+        done = int(ev[0])
+        if progress is not None:
+            progress(done)
+        if ev[1] != 0:
+            break
+    events = []
+    if ev[1] != 0:
+        events.append({"t": float(ev[2]), "reason": EVENTS[int(ev[1])]})
+    signals = {name: np.ascontiguousarray(out[:done, i]) for i, (name, _) in enumerate(SIGNALS)}
+    units = dict(SIGNALS)
+    traces = {name: np.ascontiguousarray(comp_tr[:done, i])
+              for i, (name, _) in enumerate(comp.trace)}
+    trace_units = dict(comp.trace)
+    attrs = {
+        "source": "simulation",
+        "sample_rate_hz": float(cfg["run"]["sample_rate_hz"]),
+        "producer": f"fcls {__version__}",
+        "title": title,
+        "compensator": comp.name,
+        "config": to_json(cfg),
+    }
+    return SimulationResult(attrs=attrs, signals=signals, units=units, traces=traces,
+                            trace_units=trace_units, state=comp.final_state(comp_s),
+                            events=events, config=cfg)
+
+
+def tacho_noise(cfg, n):
+    """Seeded tacho noise samples (empty when off)."""
+    std = cfg["sensors"]["tacho_noise"]
+    if std <= 0.0:
+        return np.zeros(0)
+    rng = np.random.default_rng(cfg["seed"])
+    return rng.normal(0.0, std, n)
+
+
+ProgressFn = Callable[[int], None]

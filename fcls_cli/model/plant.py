@@ -1,0 +1,286 @@
+"""The plant integrator: one inertia with friction, advanced over one sample.
+
+``J dv/dt = Km u - F - tau_d(t, x, v)``, ``dx/dt = v`` (spec ``model.md``), with
+``u`` held over the sample (zero-order hold).
+
+The LuGre plant is stiff: with Table 3-1 the bristle rate
+``sigma0 |v| / g(v)`` reaches 1e6 1/s and the presliding mode
+``sqrt(sigma0/J)`` 3.6e3 rad/s, so explicit Euler at 1 kHz diverges (thesis
+§4.5). The default ``exact`` integrator splits the sample into sub-steps; on
+each it freezes the bristle rate ``alpha = sigma0 |v| / g(v)`` (predictor,
+then corrector at the mean ``|v|`` of the sub-step) and solves the resulting
+*linear* system in ``(v, z)`` exactly with a 2x2 matrix exponential:
+
+    dv/dt = (T - (sigma1 + sigma2) v - (sigma0 - sigma1 alpha) z) / J
+    dz/dt = v - alpha z
+
+Both eigenvalues have negative real parts for any positive parameters
+(trace < 0, det = (sigma2 alpha + sigma0)/J > 0), so the update is stable at
+any step size. ``z`` is kept inside the invariant set ``|z| <= Fs/sigma0``.
+
+The static models (Coulomb, viscous, stiction, Stribeck) are integrated
+exactly between velocity zero crossings (linear in ``v`` with the level
+frozen per sub-step), with a stick phase while ``|T| <= Fs`` (Karnopp-like).
+
+``euler`` is the naive forward-Euler integration, kept to show the failure.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+from numba import types
+
+from fcls_cli.model.friction import (
+    DRIFT_HEATING,
+    DRIFT_RAMP,
+    INTEG_EULER,
+    MODEL_COULOMB,
+    MODEL_LUGRE,
+    P_DRIFT_AMT,
+    P_DRIFT_KIND,
+    P_DRIFT_TAU,
+    P_FS_N,
+    P_FS_P,
+    P_INTEG,
+    P_J,
+    P_KM,
+    P_MODEL,
+    P_NSUB,
+    P_S0,
+    P_S1,
+    breakaway_level,
+    direction_params,
+    sliding_level,
+    stribeck_g,
+)
+
+# Load torque kernels: tau_d = load(params, t, x, v), N m.
+LOAD_SIG = types.float64(types.float64[:], types.float64, types.float64, types.float64)
+LOAD_FT = types.FunctionType(LOAD_SIG)
+
+# Built-in load parameter layout.
+L_CONST, L_SPRING_K, L_SPRING_X0, L_SPRING_RATE, L_RIPPLE_AMP, L_RIPPLE_FREQ, L_RIPPLE_PHASE = (
+    0, 1, 2, 3, 4, 5, 6,
+)
+N_LOAD = 7
+
+
+@nb.njit(LOAD_SIG, cache=True)
+def builtin_load(lp, t, x, v):
+    """Gravity/load, a spring with a moving end, and motor torque ripple (N m).
+
+    ``tau_d = c + k (x - x0 - rate t) + A sin(2 pi f x + phi)``
+    """
+    tau = lp[L_CONST] + lp[L_SPRING_K] * (x - lp[L_SPRING_X0] - lp[L_SPRING_RATE] * t)
+    if lp[L_RIPPLE_AMP] != 0.0:
+        tau += lp[L_RIPPLE_AMP] * math.sin(2.0 * math.pi * lp[L_RIPPLE_FREQ] * x + lp[L_RIPPLE_PHASE])
+    return tau
+
+
+@nb.njit(cache=True)
+def drift_scale(p, t):
+    """Friction level multiplier ``1 + drift(t)`` applied to Fc and Fs (model.md)."""
+    kind = int(p[P_DRIFT_KIND])
+    if kind == DRIFT_RAMP:
+        tau = p[P_DRIFT_TAU]
+        frac = 1.0 if tau <= 0.0 else min(t / tau, 1.0)
+        return 1.0 + p[P_DRIFT_AMT] * frac
+    if kind == DRIFT_HEATING:
+        return 1.0 + p[P_DRIFT_AMT] * (1.0 - math.exp(-t / p[P_DRIFT_TAU]))
+    return 1.0
+
+
+@nb.njit(cache=True)
+def _expm2(a11, a12, a21, a22, h):
+    """Matrix exponential of the 2x2 matrix ``A h`` in closed form."""
+    m = 0.5 * (a11 + a22)
+    det = a11 * a22 - a12 * a21
+    disc = m * m - det
+    if disc > 0.0:
+        q = math.sqrt(disc)
+        qh = q * h
+        if qh > 1e-4:
+            l1 = m + q
+            l2 = m - q
+            e1 = math.exp(l1 * h)
+            e2 = math.exp(l2 * h)
+            c = 1.0 / (l1 - l2)
+            # E = (e1 (A - l2 I) - e2 (A - l1 I)) / (l1 - l2)
+            d = c * (e1 - e2)
+            return (c * (e1 * (a11 - l2) - e2 * (a11 - l1)), d * a12, d * a21,
+                    c * (e1 * (a22 - l2) - e2 * (a22 - l1)))
+        em = math.exp(m * h)
+        ch = math.cosh(qh)
+        sh = h * (1.0 + qh * qh / 6.0)  # sinh(q h) / q
+    else:
+        w = math.sqrt(-disc)
+        wh = w * h
+        em = math.exp(m * h)
+        ch = math.cos(wh)
+        sh = math.sin(wh) / w if wh > 1e-8 else h * (1.0 - wh * wh / 6.0)
+    # E = e^{m h} [cosh I + sinh/q (A - m I)]
+    return (em * (ch + sh * (a11 - m)), em * sh * a12, em * sh * a21, em * (ch + sh * (a22 - m)))
+
+
+@nb.njit(cache=True)
+def _lugre_linear(p, x, v, z, T, h, alpha, s2):
+    """Exact solution over ``h`` of the LuGre plant with frozen bristle rate ``alpha``."""
+    J = p[P_J]
+    s0 = p[P_S0]
+    s1 = p[P_S1]
+    a11 = -(s1 + s2) / J
+    a12 = -(s0 - s1 * alpha) / J
+    a22 = -alpha
+    den = s2 * alpha + s0
+    det = den / J
+    veq = T * alpha / den  # equilibrium: sigma0 z + sigma2 v = T, v = alpha z
+    zeq = T / den
+    d1 = v - veq
+    d2 = z - zeq
+    e11, e12, e21, e22 = _expm2(a11, a12, 1.0, a22, h)
+    v1 = veq + e11 * d1 + e12 * d2
+    z1 = zeq + e21 * d1 + e22 * d2
+    r1 = (e11 - 1.0) * d1 + e12 * d2
+    r2 = e21 * d1 + (e22 - 1.0) * d2
+    # x(h) = x + veq h + [A^-1 (E - I) d]_v, A^-1 = [[a22, -a12], [-1, a11]] / det
+    x1 = x + veq * h + (a22 * r1 - a12 * r2) / det
+    return x1, v1, z1
+
+
+@nb.njit(cache=True)
+def _mean_abs(v0, v1):
+    """Mean of ``|v|`` along a straight line from ``v0`` to ``v1``."""
+    if v0 * v1 >= 0.0:
+        return 0.5 * (abs(v0) + abs(v1))
+    return 0.5 * (v0 * v0 + v1 * v1) / (abs(v0) + abs(v1))
+
+
+@nb.njit(cache=True)
+def _lugre_sub(p, st, T, h, scale):
+    """One sub-step of the exact LuGre integrator (predictor-corrector on alpha)."""
+    x, v, z = st[0], st[1], st[2]
+    s0 = p[P_S0]
+    vdir = v if v != 0.0 else T
+    vbar = abs(v)
+    x1, v1, z1 = x, v, z
+    fs = 0.0
+    for _ in range(2):
+        fc, fs, vs, s2 = direction_params(p, vdir, scale)
+        g = stribeck_g(vbar, fc, fs, vs)
+        alpha = s0 * vbar / g
+        x1, v1, z1 = _lugre_linear(p, x, v, z, T, h, alpha, s2)
+        vbar = _mean_abs(v, v1)
+        vdir = v + v1
+    zmax = max(p[P_FS_P], p[P_FS_N]) * scale / s0  # |z| <= Fs/sigma0 (Canudas de Wit 1995)
+    if z1 > zmax:
+        z1 = zmax
+    elif z1 < -zmax:
+        z1 = -zmax
+    st[0], st[1], st[2] = x1, v1, z1
+
+
+@nb.njit(cache=True)
+def _lugre_euler(p, st, T, h, scale):
+    """Naive forward Euler on the LuGre plant (diverges at 1 kHz on fcls2001)."""
+    x, v, z = st[0], st[1], st[2]
+    fc, fs, vs, s2 = direction_params(p, v, scale)
+    g = stribeck_g(abs(v), fc, fs, vs)
+    zdot = v - p[P_S0] * abs(v) * z / g
+    F = p[P_S0] * z + p[P_S1] * zdot + s2 * v
+    st[0] = x + h * v
+    st[1] = v + h * (T - F) / p[P_J]
+    st[2] = z + h * zdot
+
+
+@nb.njit(cache=True)
+def _slide(x, v, T, s, level, s2, J, t):
+    """Sliding in direction ``s`` for time ``t``: ``J dv/dt = T - s level - s2 v``.
+
+    Returns ``(x, v, t_used)``: stops early (``v = 0``) at a zero crossing.
+    """
+    f = (T - s * level) / J
+    c = s2 / J
+    if c > 0.0:
+        vinf = f / c
+        e = math.exp(-c * t)
+        v1 = vinf + (v - vinf) * e
+        if s * v1 < 0.0:
+            # v(t0) = 0: exp(-c t0) = vinf / (vinf - v)
+            t0 = -math.log(vinf / (vinf - v)) / c
+            e0 = vinf / (vinf - v)
+            return x + vinf * t0 + (v - vinf) * (1.0 - e0) / c, 0.0, t0
+        return x + vinf * t + (v - vinf) * (1.0 - e) / c, v1, t
+    v1 = v + f * t
+    if s * v1 < 0.0:
+        t0 = -v / f
+        return x + v * t0 + 0.5 * f * t0 * t0, 0.0, t0
+    return x + v * t + 0.5 * f * t * t, v1, t
+
+
+@nb.njit(cache=True)
+def _static_sub(p, st, T, h, scale, model):
+    """One sub-step of a static friction model with stiction."""
+    x, v = st[0], st[1]
+    J = p[P_J]
+    left = h
+    for _ in range(4):
+        if left <= 0.0:
+            break
+        if v == 0.0:
+            s = 1.0 if T >= 0.0 else -1.0
+            fc, fs, vs, s2 = direction_params(p, s, scale)
+            if abs(T) <= breakaway_level(model, fc, fs):
+                break  # stuck: the friction balances the applied torque
+        else:
+            s = 1.0 if v > 0.0 else -1.0
+        fc, fs, vs, s2 = direction_params(p, s, scale)
+        if model == MODEL_COULOMB:
+            s2 = 0.0
+        level = sliding_level(model, abs(v), fc, fs, vs)
+        x1, v1, used = _slide(x, v, T, s, level, s2, J, left)
+        # corrector: the level at the mean speed of the sub-step
+        level = sliding_level(model, _mean_abs(v, v1), fc, fs, vs)
+        x1, v1, used = _slide(x, v, T, s, level, s2, J, left)
+        x, v = x1, v1
+        left -= used
+    st[0], st[1] = x, v
+
+
+@nb.njit(cache=True)
+def friction_now(p, st, T, scale):
+    """Friction torque at the current state, N m (``T``: applied torque, for stiction)."""
+    model = int(p[P_MODEL])
+    v = st[1]
+    fc, fs, vs, s2 = direction_params(p, v if v != 0.0 else T, scale)
+    if model == MODEL_LUGRE:
+        g = stribeck_g(abs(v), fc, fs, vs)
+        zdot = v - p[P_S0] * abs(v) * st[2] / g
+        return p[P_S0] * st[2] + p[P_S1] * zdot + s2 * v
+    if v == 0.0:
+        lim = breakaway_level(model, fc, fs)
+        return min(max(T, -lim), lim)
+    if model == MODEL_COULOMB:
+        s2 = 0.0
+    level = sliding_level(model, abs(v), fc, fs, vs)
+    return (level if v > 0.0 else -level) + s2 * v
+
+
+@nb.njit(cache=True)
+def plant_step(p, st, u, t, dt, scale, load_fn, lp):
+    """Advance the state ``st = [x, v, z]`` over ``dt`` with ``u`` (V) held."""
+    nsub = int(p[P_NSUB])
+    h = dt / nsub
+    model = int(p[P_MODEL])
+    euler = int(p[P_INTEG]) == INTEG_EULER
+    km = p[P_KM]
+    for j in range(nsub):
+        T = km * u - load_fn(lp, t + j * h, st[0], st[1])
+        if model == MODEL_LUGRE:
+            if euler:
+                _lugre_euler(p, st, T, h, scale)
+            else:
+                _lugre_sub(p, st, T, h, scale)
+        else:
+            _static_sub(p, st, T, h, scale, model)

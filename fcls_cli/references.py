@@ -1,0 +1,175 @@
+"""Reference generators: ``v_ref`` with its integral ``x_ref`` and derivative ``a_ref``.
+
+Each reference declares its keys (``--set reference.KEY=VALUE``) and the
+control mode it needs (``velocity`` for the PI velocity loop). All values are
+SI at the motor shaft (rad, rad/s, rad/s^2).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from fcls_cli.schema import Param
+
+
+@dataclass
+class ReferenceSignals:
+    """Sampled reference of one run.
+
+    Attributes
+    ----------
+    v_ref, x_ref, a_ref : ndarray
+        Velocity (rad/s), position (rad) and acceleration (rad/s^2) at each sample.
+    u_ff : ndarray
+        Open-loop control signal in V (identification experiments; zeros otherwise).
+    mode : str
+        ``velocity`` (PI velocity loop), ``position`` (P position loop around
+        the PI velocity loop) or ``open_loop`` (``u = u_ff``).
+    period : float or None
+        Motion period in s, where the reference is periodic.
+    """
+
+    v_ref: np.ndarray
+    x_ref: np.ndarray
+    a_ref: np.ndarray
+    u_ff: np.ndarray
+    mode: str = "velocity"
+    period: float | None = None
+
+
+def integrate(v, dt):
+    """Cumulative trapezoidal integral starting at 0 (exact for piecewise-linear ``v``)."""
+    x = np.empty_like(v)
+    x[0] = 0.0
+    np.cumsum(0.5 * (v[1:] + v[:-1]) * dt, out=x[1:])
+    return x
+
+
+class Reference:
+    """Base class: a named reference with its own keys."""
+
+    name = ""
+    doc = ""
+    params: tuple[Param, ...] = ()
+
+    def build(self, values, t):
+        """Return :class:`ReferenceSignals` for sample times ``t``."""
+        raise NotImplementedError
+
+
+class Sine(Reference):
+    """``v_ref = A sin(w t)`` (the thesis's simulations, Chapter 3)."""
+
+    name = "sine"
+    doc = "v_ref = amplitude sin(omega t); the thesis's simulations"
+    params = (
+        Param("amplitude", float, 20.0, "rad/s", "velocity amplitude", low=0.0, strict_low=True),
+        Param("omega", float, 1.0, "rad/s", "angular frequency", low=0.0, strict_low=True),
+    )
+
+    def build(self, values, t):
+        A, w = values["amplitude"], values["omega"]
+        v = A * np.sin(w * t)
+        x = A / w * (1.0 - np.cos(w * t))  # x_ref(0) = 0, the stick's rest position
+        a = A * w * np.cos(w * t)
+        return ReferenceSignals(v, x, a, np.zeros_like(t), "velocity", 2.0 * math.pi / w)
+
+
+def _piecewise_linear(t, knots_t, knots_v, period):
+    """Periodic piecewise-linear signal and its slope."""
+    tau = np.mod(t, period)
+    v = np.interp(tau, knots_t, knots_v)
+    slopes = np.diff(knots_v) / np.diff(knots_t)
+    idx = np.clip(np.searchsorted(knots_t, tau, side="right") - 1, 0, len(slopes) - 1)
+    return v, slopes[idx]
+
+
+class Turnaround(Reference):
+    """The rig's "Constant Velocity" generator: plateaus joined by constant-acceleration reversals.
+
+    ``a = v_max^2 / (2 margin)`` (spec model.md). The run starts at rest and
+    accelerates towards ``+v_max``; each plateau lasts ``plateau`` seconds.
+    """
+
+    name = "turnaround"
+    doc = "plateaus at +-v_max joined by constant-acceleration reversals (all rig experiments)"
+    params = (
+        Param("v_max", float, 20.0, "rad/s", "plateau velocity", low=0.0, strict_low=True),
+        Param("margin", float, 4.0, "rad", "turn margin: a = v_max^2/(2 margin)", low=0.0,
+              strict_low=True),
+        Param("plateau", float, 0.5, "s", "duration of each constant-velocity plateau", low=0.0),
+    )
+
+    def build(self, values, t):
+        vm, margin, plateau = values["v_max"], values["margin"], values["plateau"]
+        acc = vm * vm / (2.0 * margin)
+        tr = 2.0 * vm / acc  # duration of one reversal
+        period = 2.0 * (tr + plateau)
+        kt = np.array([0, tr / 2, tr / 2 + plateau, 1.5 * tr + plateau, 1.5 * tr + 2 * plateau,
+                       period])
+        kv = np.array([0.0, vm, vm, -vm, -vm, 0.0])
+        v, a = _piecewise_linear(t, kt, kv, period)
+        dt = t[1] - t[0] if len(t) > 1 else 1.0
+        return ReferenceSignals(v, integrate(v, dt), a, np.zeros_like(t), "velocity", period)
+
+
+class Triangle(Reference):
+    """Constant ``|a_ref|`` between ``+-v_max`` (velocity is a triangle wave)."""
+
+    name = "triangle"
+    doc = "triangle wave in velocity: constant |acceleration| between +-v_max"
+    params = (
+        Param("v_max", float, 20.0, "rad/s", "peak velocity", low=0.0, strict_low=True),
+        Param("accel", float, 50.0, "rad/s^2", "|acceleration|", low=0.0, strict_low=True),
+    )
+
+    def build(self, values, t):
+        vm, acc = values["v_max"], values["accel"]
+        period = 4.0 * vm / acc
+        kt = np.array([0.0, period / 4, 3 * period / 4, period])
+        kv = np.array([0.0, vm, -vm, 0.0])
+        v, a = _piecewise_linear(t, kt, kv, period)
+        dt = t[1] - t[0] if len(t) > 1 else 1.0
+        return ReferenceSignals(v, integrate(v, dt), a, np.zeros_like(t), "velocity", period)
+
+
+class FromLog(Reference):
+    """The ``v_ref`` samples of a log (a rig run replayed); ``x_ref``/``a_ref`` if logged."""
+
+    name = "log"
+    doc = "v_ref read from a log file (reference.file)"
+    params = (Param("file", str, "", "", "path of the log whose v_ref is replayed"),)
+
+    def build(self, values, t, signals=None):
+        # ``signals`` is the dict of arrays read by the caller (log.py is above this layer).
+        v = np.asarray(signals["v_ref"], dtype=float)
+        n = len(t)
+        if len(v) < n:
+            v = np.concatenate([v, np.full(n - len(v), v[-1])])
+        v = v[:n]
+        dt = t[1] - t[0] if n > 1 else 1.0
+        x = signals.get("x_ref")
+        x = integrate(v, dt) if x is None else np.asarray(x, float)[:n]
+        a = signals.get("a_ref")
+        a = np.gradient(v, dt) if a is None else np.asarray(a, float)[:n]
+        if len(x) < n:
+            x = integrate(v, dt)
+        if len(a) < n:
+            a = np.gradient(v, dt)
+        return ReferenceSignals(v, x, a, np.zeros_like(t), "velocity", estimate_period(v, dt))
+
+
+def estimate_period(v, dt):
+    """Motion period from the sign changes of ``v`` (median of two half periods), or None."""
+    s = np.signbit(v)
+    idx = np.flatnonzero(s[1:] != s[:-1])
+    if len(idx) < 3:
+        return None
+    return float(2.0 * np.median(np.diff(idx)) * dt)
+
+
+REFERENCES: dict[str, Reference] = {r.name: r for r in (Sine(), Turnaround(), Triangle(),
+                                                         FromLog())}

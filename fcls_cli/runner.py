@@ -1,0 +1,49 @@
+"""Library entry points behind the subcommands (parse nothing, print nothing).
+
+Each function takes plain values, calls the library, and returns a result
+object or raises :class:`fcls_cli.errors.FclsError`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from fcls_cli import log as logmod
+from fcls_cli.config import ConfigBuilder
+from fcls_cli.loop import simulate
+from fcls_cli.metrics import median_bump, run_metrics
+
+
+def build_config(preset="fcls2001", reference=None, duration=None, sets=(), config_file=None,
+                 params_file=None, seed=None, compensator=None):
+    """Assemble and validate a run configuration from the command-line layers."""
+    b = ConfigBuilder(preset)
+    if config_file:
+        b.load_toml(config_file)
+    if params_file:
+        b.load_params(params_file)
+    for s in sets:
+        b.set(s)
+    if reference:
+        b.reference(reference)
+    if duration is not None:
+        b.set(f"run.duration={duration!r}")
+    if seed is not None:
+        b.seed(seed)
+    if compensator:
+        b.compensator(compensator)
+    return b.build()
+
+
+def run_simulation(cfg, out, force=False, title="", progress=None):
+    """Simulate ``cfg`` and write the log to ``out`` atomically; return the result."""
+    logmod.check_output(out, force)
+    result = simulate(cfg, progress=progress, title=title)
+    result.to_hdf5(Path(out))
+    return result
+
+
+def quick_metrics(result):
+    """Median reversal bump of a result (rad/s), or None if it has no reversal."""
+    s = result.signals
+    return median_bump(run_metrics(s["t"], s["v_ref"], s["v_m"]))
