@@ -162,6 +162,9 @@ def write_log(log, path, created_utc=None):
         Timestamp to record (default: now). Everything else is a function of
         the log's content, so equal logs give equal files but for this.
     """
+    for key in ("title", "config", "parent"):
+        if "\x00" in str(log.attrs.get(key, "")):
+            raise UsageError(f"{path}: the {key} contains a NUL character, which HDF5 cannot store")
     with atomic_output(path) as tmp:
         with h5py.File(tmp, "w", track_order=True) as f:
             f.attrs["fcls_format"] = FORMAT
@@ -288,7 +291,8 @@ def _read(f, path, wanted):
         raise DataError(f"{path}: attribute 'fcls_format_version' missing")
     version = f.attrs["fcls_format_version"]
     if not isinstance(version, int | np.integer) or int(version) != FORMAT_VERSION:
-        raise DataError(f"{path}: fcls_format_version {version!r} is not supported "
+        shown = int(version) if isinstance(version, int | np.integer) else repr(version)
+        raise DataError(f"{path}: fcls_format_version {shown} is not supported "
                         f"(this fcls reads version {FORMAT_VERSION})")
     attrs = {}
     for key in ("source", "created_utc", "producer", "title", "compensator", "config"):

@@ -58,7 +58,7 @@ from fcls_cli.model.plant import (
     friction_now,
     plant_step,
 )
-from fcls_cli.references import REFERENCES, ReferenceSignals
+from fcls_cli.references import REFERENCES
 
 SIGNALS = (
     ("t", "s"), ("v_ref", "rad/s"), ("x_ref", "rad"), ("a_ref", "rad/s^2"), ("x_m", "rad"),

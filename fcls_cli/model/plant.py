@@ -41,8 +41,6 @@ from fcls_cli.model.friction import (
     P_DRIFT_AMT,
     P_DRIFT_KIND,
     P_DRIFT_TAU,
-    P_FS_N,
-    P_FS_P,
     P_INTEG,
     P_J,
     P_KM,
@@ -75,7 +73,8 @@ def builtin_load(lp, t, x, v):
     """
     tau = lp[L_CONST] + lp[L_SPRING_K] * (x - lp[L_SPRING_X0] - lp[L_SPRING_RATE] * t)
     if lp[L_RIPPLE_AMP] != 0.0:
-        tau += lp[L_RIPPLE_AMP] * math.sin(2.0 * math.pi * lp[L_RIPPLE_FREQ] * x + lp[L_RIPPLE_PHASE])
+        phase = 2.0 * math.pi * lp[L_RIPPLE_FREQ] * x + lp[L_RIPPLE_PHASE]
+        tau += lp[L_RIPPLE_AMP] * math.sin(phase)
     return tau
 
 
@@ -165,7 +164,6 @@ def _lugre_sub(p, st, T, h, scale):
     vdir = v if v != 0.0 else T
     vbar = abs(v)
     x1, v1, z1 = x, v, z
-    fs = 0.0
     for _ in range(2):
         fc, fs, vs, s2 = direction_params(p, vdir, scale)
         g = stribeck_g(vbar, fc, fs, vs)
@@ -173,11 +171,20 @@ def _lugre_sub(p, st, T, h, scale):
         x1, v1, z1 = _lugre_linear(p, x, v, z, T, h, alpha, s2)
         vbar = _mean_abs(v, v1)
         vdir = v + v1
-    zmax = max(p[P_FS_P], p[P_FS_N]) * scale / s0  # |z| <= Fs/sigma0 (Canudas de Wit 1995)
-    if z1 > zmax:
-        z1 = zmax
-    elif z1 < -zmax:
-        z1 = -zmax
+    # z from the exact z-equation with v held at the sub-step's mean velocity vm
+    # (spec model.md): z1 = z_ss + (z - z_ss) exp(-alpha h), z_ss = vm / alpha. With
+    # |vm| <= vbar this is a convex combination of z and |z_ss| <= g/sigma0 <= Fs/sigma0,
+    # so the LuGre bound |z| <= Fs/sigma0 holds by construction.
+    vm = (x1 - x) / h
+    vbar = max(vbar, abs(vm))
+    fc, fs, vs, s2 = direction_params(p, vm if vm != 0.0 else vdir, scale)
+    alpha = s0 * vbar / stribeck_g(vbar, fc, fs, vs)
+    ah = alpha * h
+    if ah > 1e-9:
+        zss = vm / alpha
+        z1 = zss + (z - zss) * math.exp(-ah)
+    else:
+        z1 = z * (1.0 - ah) + vm * h  # the same convex combination, first order in ah
     st[0], st[1], st[2] = x1, v1, z1
 
 
@@ -284,3 +291,19 @@ def plant_step(p, st, u, t, dt, scale, load_fn, lp):
                 _lugre_sub(p, st, T, h, scale)
         else:
             _static_sub(p, st, T, h, scale, model)
+
+
+OPEN_LOOP_SIG = types.void(types.float64[:], types.float64[:], types.float64, LOAD_FT,
+                           types.float64[:], types.float64[:], types.float64[:, :])
+
+
+@nb.njit(OPEN_LOOP_SIG, cache=True)
+def open_loop(p, u, dt, load_fn, lp, st, out):
+    """Drive the plant open loop with ``u[k]`` (V) held per sample.
+
+    ``out[k] = [x, v, z]`` at each sample instant; ``st`` is the initial state,
+    left at the final state. No friction drift (the scale is 1).
+    """
+    for k in range(u.shape[0]):
+        out[k, 0], out[k, 1], out[k, 2] = st[0], st[1], st[2]
+        plant_step(p, st, u[k], k * dt, dt, 1.0, load_fn, lp)
