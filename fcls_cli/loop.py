@@ -131,7 +131,7 @@ def run_loop(k0, k1, plant_p, ctrl_p, sens_p, safe_p, refs, u_ff, noise, load_fn
     tr = np.zeros(max(ntr, 1))
     inp = np.zeros(N_IN)
     inp[IN_DT] = h
-    st = np.empty(3)
+    st = np.zeros(4)
     st[0], st[1], st[2] = ls[L_X], ls[L_V], ls[L_Z]
     integ, vf, uprev = ls[L_I], ls[L_VF], ls[L_UPREV]
     km = plant_p[friction.P_KM]

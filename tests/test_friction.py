@@ -21,13 +21,15 @@ def plant(**kw):
     return p
 
 
-def drive(pl, u, dt=1e-3, load=None, st0=None):
-    """Open-loop run; returns (x, v, z) arrays."""
+def drive(pl, u, dt=1e-3, load=None, with_projections=False):
+    """Open-loop run from rest; returns (x, v, z) arrays (and the projection count)."""
     p = friction.pack(pl)
     out = np.zeros((len(u), 3))
     lp = np.zeros(7) if load is None else load
-    st = np.zeros(3) if st0 is None else np.array(st0, float)
+    st = np.zeros(4)
     open_loop(p, np.asarray(u, float), dt, builtin_load, lp, st, out)
+    if with_projections:
+        return out[:, 0], out[:, 1], out[:, 2], st[3]
     return out[:, 0], out[:, 1], out[:, 2]
 
 
@@ -100,8 +102,29 @@ def test_bristle_bound_holds(pp, levels, hold):
     fs = pl["Fs"]
     u = np.repeat(np.array(levels) * fs / pl["Km"], hold)  # torque steps of up to 4 Fs
     x, v, z = drive(pl, u)
-    assert np.all(np.isfinite(v))
+    assert np.all(np.isfinite(v)) and np.all(np.isfinite(x))
     assert np.max(np.abs(z)) <= fs / pl["sigma0"] * (1 + 1e-12)
+
+
+@pytest.mark.parametrize("J, Fc, ratio, vs, sigma0, zeta, sigma2, substeps, level, n", [
+    # Fs = Fc, no viscous friction, 4 Fs applied: z_ss lies on the bound while the stick
+    # accelerates to 4000 rad/s (the case where step refinement and the distance form act)
+    (2.6e-6, 0.0625, 1.0, 0.0625, 49.0, 3.0, 0.0, 1, 4.0, 55),
+    (1e-4, 0.01, 1.5, 1e-3, 1e5, 1.0, 1e-4, 20, 3.0, 30),
+    (1e-3, 0.1, 2.0, 0.1, 10.0, 0.2, 1e-2, 20, 1.5, 200),
+])
+def test_extreme_parameters_against_radau(J, Fc, ratio, vs, sigma0, zeta, sigma2, substeps,
+                                          level, n):
+    pl = plant(J=J, Fc=Fc, Fs=Fc * ratio, vs=vs, sigma0=sigma0, sigma2=sigma2,
+               substeps=substeps, sigma1=2 * zeta * math.sqrt(sigma0 * J))
+    torque = level * pl["Fs"]
+    x, v, z, _ = drive(pl, np.full(n, torque / pl["Km"]), with_projections=True)
+    rhs, jac = lugre_rhs(pl, lambda t, xx, vv: torque)
+    t = np.arange(n) * 1e-3
+    sol = solve_ivp(rhs, (0.0, t[-1]), [0.0, 0.0, 0.0], method="Radau", rtol=1e-10,
+                    atol=[1e-14, 1e-12, 1e-16], jac=jac, t_eval=t)
+    assert sol.success
+    assert np.max(np.abs(v - sol.y[1])) <= 0.01 * np.max(np.abs(sol.y[1]))
 
 
 # Stick-slip benchmark of Canudas de Wit et al. (1995) as in Do, Ferri & Bauchau (2007):

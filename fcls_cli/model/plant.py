@@ -41,6 +41,8 @@ from fcls_cli.model.friction import (
     P_DRIFT_AMT,
     P_DRIFT_KIND,
     P_DRIFT_TAU,
+    P_FS_N,
+    P_FS_P,
     P_INTEG,
     P_J,
     P_KM,
@@ -157,9 +159,8 @@ def _mean_abs(v0, v1):
 
 
 @nb.njit(cache=True)
-def _lugre_sub(p, st, T, h, scale):
-    """One sub-step of the exact LuGre integrator (predictor-corrector on alpha)."""
-    x, v, z = st[0], st[1], st[2]
+def _lugre_try(p, x, v, z, T, h, scale):
+    """Coupled exponential solve over ``h`` (predictor-corrector on alpha)."""
     s0 = p[P_S0]
     vdir = v if v != 0.0 else T
     vbar = abs(v)
@@ -171,21 +172,51 @@ def _lugre_sub(p, st, T, h, scale):
         x1, v1, z1 = _lugre_linear(p, x, v, z, T, h, alpha, s2)
         vbar = _mean_abs(v, v1)
         vdir = v + v1
-    # z from the exact z-equation with v held at the sub-step's mean velocity vm
-    # (spec model.md): z1 = z_ss + (z - z_ss) exp(-alpha h), z_ss = vm / alpha. With
-    # |vm| <= vbar this is a convex combination of z and |z_ss| <= g/sigma0 <= Fs/sigma0,
-    # so the LuGre bound |z| <= Fs/sigma0 holds by construction.
-    vm = (x1 - x) / h
-    vbar = max(vbar, abs(vm))
-    fc, fs, vs, s2 = direction_params(p, vm if vm != 0.0 else vdir, scale)
-    alpha = s0 * vbar / stribeck_g(vbar, fc, fs, vs)
-    ah = alpha * h
-    if ah > 1e-9:
-        zss = vm / alpha
-        z1 = zss + (z - zss) * math.exp(-ah)
-    else:
-        z1 = z * (1.0 - ah) + vm * h  # the same convex combination, first order in ah
-    st[0], st[1], st[2] = x1, v1, z1
+    return x1, v1, z1
+
+
+MAX_HALVINGS = 10
+# Relative excess over |z| <= Fs/sigma0 treated as accuracy-level (with Fs = Fc the steady
+# state lies on the bound itself); the excess is clipped, a larger one refines the step.
+Z_TOL = 1e-6
+
+
+@nb.njit(cache=True)
+def _lugre_sub(p, st, T, h, scale):
+    """One sub-step of the exact LuGre integrator, refined where alpha changes too fast.
+
+    The exact solution never leaves ``|z| <= Fs/sigma0`` (Canudas de Wit et al.
+    1995). Where the frozen-alpha solve would (beyond a relative ``Z_TOL``), the step
+    is halved, up to ``MAX_HALVINGS`` times; if that is not enough, ``z`` comes from
+    the z-equation integrated over the distance travelled, and ``st[3]`` counts those
+    sub-steps.
+    """
+    zmax = max(p[P_FS_P], p[P_FS_N]) * scale / p[P_S0]
+    x, v, z = st[0], st[1], st[2]
+    left = h
+    hs = h
+    hmin = h / (1 << MAX_HALVINGS)
+    while left > 0.0:
+        if hs > left:
+            hs = left
+        x1, v1, z1 = _lugre_try(p, x, v, z, T, hs, scale)
+        if abs(z1) > zmax * (1.0 + Z_TOL):
+            if hs > hmin * 1.5:
+                hs *= 0.5
+                continue
+            # In distance s = int |v| dt the z-equation is dz/ds = sgn(v) - sigma0 z / g:
+            # for one direction and g held, z relaxes exponentially over the distance
+            # travelled, a convex combination that stays inside the bound.
+            fc, fs, vs, s2 = direction_params(p, x1 - x, scale)
+            g = stribeck_g(_mean_abs(v, v1), fc, fs, vs)
+            zss = g / p[P_S0] if x1 >= x else -g / p[P_S0]
+            z1 = zss + (z - zss) * math.exp(-p[P_S0] * abs(x1 - x) / g)
+            st[3] += 1.0
+        if abs(z1) > zmax:  # within Z_TOL: clip
+            z1 = zmax if z1 > 0.0 else -zmax
+        x, v, z = x1, v1, z1
+        left -= hs
+    st[0], st[1], st[2] = x, v, z
 
 
 @nb.njit(cache=True)
@@ -276,7 +307,7 @@ def friction_now(p, st, T, scale):
 
 @nb.njit(cache=True)
 def plant_step(p, st, u, t, dt, scale, load_fn, lp):
-    """Advance the state ``st = [x, v, z]`` over ``dt`` with ``u`` (V) held."""
+    """Advance the state ``st = [x, v, z, projections]`` over ``dt`` with ``u`` (V) held."""
     nsub = int(p[P_NSUB])
     h = dt / nsub
     model = int(p[P_MODEL])
@@ -301,8 +332,8 @@ OPEN_LOOP_SIG = types.void(types.float64[:], types.float64[:], types.float64, LO
 def open_loop(p, u, dt, load_fn, lp, st, out):
     """Drive the plant open loop with ``u[k]`` (V) held per sample.
 
-    ``out[k] = [x, v, z]`` at each sample instant; ``st`` is the initial state,
-    left at the final state. No friction drift (the scale is 1).
+    ``out[k] = [x, v, z]`` at each sample instant; ``st = [x, v, z, projections]``
+    is the initial state, left at the final state. No friction drift (the scale is 1).
     """
     for k in range(u.shape[0]):
         out[k, 0], out[k, 1], out[k, 2] = st[0], st[1], st[2]
