@@ -150,6 +150,56 @@ def simulate(v, preset, sets, config_file, params_file, seed, reference, duratio
         v.result(f"run stopped at t = {ev['t']:.4f} s: {ev['reason']}")
 
 
+EPILOG_COMPENSATE = """\b
+Examples:
+  fcls compensate run.h5 -o replay/
+  fcls compensate rig.h5 --params params.toml -o replay/ --compensator coulomb \\
+      --compensator "coulomb-all=coulomb:tanh_gain=4,margin=4,two_directions=true"
+  fcls compensate rig.h5 --params params.toml --open-loop --compensator coulomb -o est/
+"""
+
+
+@main.command(epilog=EPILOG_COMPENSATE)
+@click.argument("log", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", "out_dir", required=True, type=click.Path(file_okay=False),
+              help="Output directory: one replay log per compensator, <label>.h5.")
+@click.option("--compensator", "specs", multiple=True, metavar="[LABEL=]NAME[:KEY=VALUE,...]",
+              help="Compensator to replay (repeatable; default: all). `none` is always added.")
+@click.option("--params", "params_file", type=click.Path(dir_okay=False),
+              help="Identified plant ([plant] table); required for a rig log.")
+@click.option("--set", "sets", multiple=True, metavar="SECTION.KEY=VALUE",
+              help="Run keys (sensors, controller, ...), or compensator.KEY / NAME.KEY.")
+@click.option("--train-periods", type=int, default=None,
+              help="Reference periods a learning compensator trains for first (default 150).")
+@click.option("--weights", type=click.Path(dir_okay=False),
+              help="Start learning compensators from the weights saved in this log.")
+@click.option("--open-loop", is_flag=True,
+              help="Run each compensator on the logged signals, with no plant.")
+@click.option("--force", is_flag=True, help="Overwrite existing replay logs.")
+@click.pass_obj
+def compensate(v, log, out_dir, specs, params_file, sets, train_periods, weights, open_loop,
+               force):
+    """Replay a log offline at 1 kHz through each compensator (same PI, reference, plant)."""
+    from fcls_cli import replay
+
+    variants = [replay.parse_variant(s) for s in specs] or None
+    periods = replay.DEFAULT_TRAIN_PERIODS if train_periods is None else train_periods
+    outcomes = replay.compensate(log, out_dir, variants, params_file, sets, periods, weights,
+                                 open_loop, force)
+    base = next((o.median_bump for o in outcomes if o.label == "none"), None)
+    for o in outcomes:
+        line = f"{o.label:<16} {o.path}"
+        if o.median_bump is not None:
+            line += f"  median bump {o.median_bump:.4g} rad/s"
+            if base and not open_loop:
+                line += f"  factor {base / o.median_bump:.3g}"
+        if o.training.get("train_periods"):
+            line += f"  (trained {o.training['train_periods']} periods)"
+        for ev in o.events:
+            line += f"  [{ev['reason']} at t = {ev['t']:.3f} s]"
+        v.result(line)
+
+
 @main.command()
 @click.argument("log", type=click.Path(dir_okay=True))
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")

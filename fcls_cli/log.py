@@ -58,6 +58,9 @@ class Log:
         ``/compensator/state``: what a compensator needs to continue (weights).
     events : list of dict
         ``{"t": s, "reason": str}`` for safeguard trips and divergence.
+    analysis, analysis_units : dict
+        ``/analysis``: small derived arrays of any length (for example the reversal
+        bump per reference period), each with units.
     config : dict or None
         The parsed configuration.
     path : Path or None
@@ -73,6 +76,8 @@ class Log:
     events: list = field(default_factory=list)
     config: dict | None = None
     path: Path | None = None
+    analysis: dict = field(default_factory=dict)
+    analysis_units: dict = field(default_factory=dict)
 
     @property
     def n(self):
@@ -162,7 +167,7 @@ def write_log(log, path, created_utc=None):
         Timestamp to record (default: now). Everything else is a function of
         the log's content, so equal logs give equal files but for this.
     """
-    for key in ("title", "config", "parent"):
+    for key in ("title", "label", "config", "parent"):
         if "\x00" in str(log.attrs.get(key, "")):
             raise UsageError(f"{path}: the {key} contains a NUL character, which HDF5 cannot store")
     with atomic_output(path) as tmp:
@@ -170,7 +175,8 @@ def write_log(log, path, created_utc=None):
             f.attrs["fcls_format"] = FORMAT
             f.attrs["fcls_format_version"] = FORMAT_VERSION
             f.attrs["created_utc"] = created_utc or utc_now()
-            for key in ("source", "producer", "title", "compensator", "config", "parent"):
+            for key in ("source", "producer", "title", "compensator", "label", "config",
+                        "parent", "training"):
                 if key in log.attrs:
                     f.attrs[key] = str(log.attrs[key])
             f.attrs["sample_rate_hz"] = float(log.attrs["sample_rate_hz"])
@@ -185,6 +191,12 @@ def write_log(log, path, created_utc=None):
                 for name, data in log.state.items():
                     arr = np.atleast_1d(np.asarray(data, dtype=np.float64))
                     st.create_dataset(name, data=arr, track_times=False)
+            if log.analysis:
+                an = f.create_group("analysis", track_order=True)
+                for name, data in log.analysis.items():
+                    ds = an.create_dataset(name, data=np.asarray(data, dtype=np.float64),
+                                           track_times=False)
+                    ds.attrs["units"] = log.analysis_units.get(name, "")
             ev = f.create_group("events", track_order=True)
             if log.events:
                 ds = ev.create_dataset("t", data=np.array([e["t"] for e in log.events]),
@@ -297,9 +309,10 @@ def _read(f, path, wanted):
     attrs = {}
     for key in ("source", "created_utc", "producer", "title", "compensator", "config"):
         attrs[key] = _attr_str(f, key, path, required=key in ("source", "config"))
-    parent = _attr_str(f, "parent", path, required=False)
-    if parent is not None:
-        attrs["parent"] = parent
+    for key in ("parent", "label", "training"):
+        value = _attr_str(f, key, path, required=False)
+        if value is not None:
+            attrs[key] = value
     if attrs["source"] not in SOURCES:
         raise DataError(f"{path}: source {attrs['source']!r} is not one of {', '.join(SOURCES)}")
     rate = f.attrs.get("sample_rate_hz")
@@ -370,6 +383,14 @@ def _read(f, path, wanted):
             trace_units[name] = _units(obj, path, label) if isinstance(obj, h5py.Dataset) \
                 else None
             traces[name] = _read_1d(obj, path, label, n)
+    analysis, analysis_units = {}, {}
+    if "analysis" in f and isinstance(f["analysis"], h5py.Group):
+        for name in f["analysis"]:
+            ds = f["analysis"][name]
+            if isinstance(ds, h5py.Dataset) and ds.dtype.kind in "fiu":
+                analysis[name] = np.asarray(ds[()], dtype=np.float64)
+                u = ds.attrs.get("units", "")
+                analysis_units[name] = u.decode() if isinstance(u, bytes) else str(u)
     events = []
     if "events" in f and isinstance(f["events"], h5py.Group) and "t" in f["events"]:
         ev = f["events"]
@@ -381,7 +402,8 @@ def _read(f, path, wanted):
             raise DataError(f"{path}: /events is malformed") from None
         events = [{"t": float(a), "reason": b} for a, b in zip(times, reasons, strict=False)]
     return Log(attrs=attrs, signals=signals, units=units, traces=traces,
-               trace_units=trace_units, state=state, events=events, config=config, path=path)
+               trace_units=trace_units, state=state, events=events, config=config, path=path,
+               analysis=analysis, analysis_units=analysis_units)
 
 
 def summary(log):

@@ -42,6 +42,7 @@ from fcls_cli.compensators.base import (
 )
 from fcls_cli.config import to_json
 from fcls_cli.log import Log
+from fcls_cli.metrics import run_metrics
 from fcls_cli.model import friction
 from fcls_cli.model.plant import (
     L_CONST,
@@ -117,7 +118,7 @@ def run_loop(k0, k1, plant_p, ctrl_p, sens_p, safe_p, refs, u_ff, noise, load_fn
     ``ev`` returns ``[samples done, event code, event time]``; a non-zero
     event stops the run after recording its sample.
     """
-    n = out.shape[0]
+    n = out.shape[1]
     dt = ctrl_p[C_DT]
     mult = int(ctrl_p[C_MULT])
     h = dt / mult
@@ -127,7 +128,7 @@ def run_loop(k0, k1, plant_p, ctrl_p, sens_p, safe_p, refs, u_ff, noise, load_fn
     mode = int(ctrl_p[C_MODE])
     kx = ctrl_p[C_KX]
     have_noise = noise.shape[0] > 0
-    ntr = comp_tr.shape[1]
+    ntr = comp_tr.shape[0]
     tr = np.zeros(max(ntr, 1))
     inp = np.zeros(N_IN)
     inp[IN_DT] = h
@@ -171,13 +172,13 @@ def run_loop(k0, k1, plant_p, ctrl_p, sens_p, safe_p, refs, u_ff, noise, load_fn
             uprev = u
             if j == 0:
                 for i in range(ntr):
-                    comp_tr[k, i] = tr[i]
-                row = out[k]
-                row[S_T], row[S_VREF], row[S_XREF], row[S_AREF] = t, vr, xr, ar
-                row[S_XM], row[S_VM], row[S_U], row[S_UFB], row[S_UCOMP] = xm, vm, u, ufb, uc
-                row[S_X], row[S_V], row[S_Z] = st[0], st[1], st[2]
+                    comp_tr[i, k] = tr[i]
+                out[S_T, k], out[S_VREF, k], out[S_XREF, k], out[S_AREF, k] = t, vr, xr, ar
+                out[S_XM, k], out[S_VM, k], out[S_U, k] = xm, vm, u
+                out[S_UFB, k], out[S_UCOMP, k] = ufb, uc
+                out[S_X, k], out[S_V, k], out[S_Z, k] = st[0], st[1], st[2]
                 T = km * ua - load_fn(load_p, t, st[0], st[1])
-                row[S_F] = friction_now(plant_p, st, T, scale)
+                out[S_F, k] = friction_now(plant_p, st, T, scale)
                 if safe_p[G_ENABLED] != 0.0:
                     if abs(xm) > safe_p[G_XLIM]:
                         code = 1
@@ -268,7 +269,7 @@ def build_reference(cfg, t, reference_signals=None):
 
 
 def simulate(cfg, reference=None, comp_state=None, load=None, progress=None, chunk=200_000,
-             title=""):
+             title="", label=None):
     """Run one closed-loop simulation.
 
     Parameters
@@ -288,6 +289,9 @@ def simulate(cfg, reference=None, comp_state=None, load=None, progress=None, chu
         Samples per kernel call (a chunk boundary is where Ctrl-C is seen).
     title : str
         Free text stored with the log.
+    label : str, optional
+        Name of this compensator variant (for example ``coulomb-all``), stored
+        with the log for reports.
 
     Returns
     -------
@@ -310,8 +314,8 @@ def simulate(cfg, reference=None, comp_state=None, load=None, progress=None, chu
     refs = np.ascontiguousarray(np.vstack([ref.v_ref, ref.x_ref, ref.a_ref]), dtype=float)
     noise = tacho_noise(cfg, n)
     load_fn, load_p = (builtin_load, pack_load(cfg["disturbances"])) if load is None else load
-    out = np.zeros((n, len(SIGNALS)))
-    comp_tr = np.zeros((n, len(comp.trace)))
+    out = np.zeros((len(SIGNALS), n))  # signal-major: each signal is a contiguous row
+    comp_tr = np.zeros((len(comp.trace), n))
     ls = np.zeros(N_LOOPSTATE)
     ev = np.zeros(3)
     done = 0
@@ -327,10 +331,9 @@ def simulate(cfg, reference=None, comp_state=None, load=None, progress=None, chu
     events = []
     if ev[1] != 0:
         events.append({"t": float(ev[2]), "reason": EVENTS[int(ev[1])]})
-    signals = {name: np.ascontiguousarray(out[:done, i]) for i, (name, _) in enumerate(SIGNALS)}
+    signals = {name: out[i, :done] for i, (name, _) in enumerate(SIGNALS)}
     units = dict(SIGNALS)
-    traces = {name: np.ascontiguousarray(comp_tr[:done, i])
-              for i, (name, _) in enumerate(comp.trace)}
+    traces = {name: comp_tr[i, :done] for i, (name, _) in enumerate(comp.trace)}
     trace_units = dict(comp.trace)
     attrs = {
         "source": "simulation",
@@ -340,9 +343,19 @@ def simulate(cfg, reference=None, comp_state=None, load=None, progress=None, chu
         "compensator": comp.name,
         "config": to_json(cfg),
     }
+    if label:
+        attrs["label"] = label
+    analysis, analysis_units = {}, {}
+    if done > 1:
+        rm = run_metrics(signals["t"], signals["v_ref"], signals["v_m"], period=ref.period)
+        if rm.per_period:
+            analysis["period_t"] = np.array([r["t"] for r in rm.per_period])
+            analysis["period_bump"] = np.array([r["bump"] for r in rm.per_period])
+            analysis_units = {"period_t": "s", "period_bump": "rad/s"}
     return SimulationResult(attrs=attrs, signals=signals, units=units, traces=traces,
                             trace_units=trace_units, state=comp.final_state(comp_s),
-                            events=events, config=cfg)
+                            events=events, config=cfg, analysis=analysis,
+                            analysis_units=analysis_units)
 
 
 def tacho_noise(cfg, n):
@@ -355,3 +368,64 @@ def tacho_noise(cfg, n):
 
 
 ProgressFn = Callable[[int], None]
+
+
+EST_SIG = types.void(COMP_FT, A1, A1, A2, A2, A1)
+
+
+@nb.njit(EST_SIG, cache=True)
+def run_estimator(comp_fn, comp_p, comp_s, inputs, comp_tr, u_out):
+    """Run a compensator open loop on logged inputs (rows of ``IN_*`` values)."""
+    ntr = comp_tr.shape[0]
+    tr = np.zeros(max(ntr, 1))
+    inp = np.zeros(N_IN)
+    for k in range(inputs.shape[1]):
+        for i in range(N_IN):
+            inp[i] = inputs[i, k]
+        u_out[k] = comp_fn(comp_p, comp_s, inp, tr)
+        for i in range(ntr):
+            comp_tr[i, k] = tr[i]
+
+
+def estimate_open_loop(cfg, signals, reference, label=None, title=""):
+    """Run the configured compensator on a log's measured signals, with no plant.
+
+    The compensator sees exactly what the rig's software saw (``t, v_ref, x_ref,
+    a_ref, x_m, v_m, u_fb``), so an adaptive law shows what its estimates would
+    have converged to on that run (thesis Figures 4-6, 4-7, 4-9). Its output is
+    recorded as ``u_comp`` but applied to nothing.
+    """
+    n = len(signals["t"])
+    dt = 1.0 / cfg["run"]["sample_rate_hz"]
+    comp = COMPENSATORS[cfg["compensator"]["name"]](cfg["compensator"], cfg["plant"], dt,
+                                                    reference.period)
+    comp_p, comp_s = comp.pack()
+    inputs = np.zeros((N_IN, n))
+    inputs[IN_T] = signals["t"]
+    inputs[IN_VREF] = reference.v_ref
+    inputs[IN_XREF] = reference.x_ref
+    inputs[IN_AREF] = reference.a_ref
+    inputs[IN_XM] = signals["x_m"]
+    inputs[IN_VM] = signals["v_m"]
+    inputs[IN_UFB] = signals["u_fb"]
+    inputs[IN_DT] = dt
+    comp_tr = np.zeros((len(comp.trace), n))
+    u_out = np.zeros(n)
+    run_estimator(comp.kernel, comp_p, comp_s, inputs, comp_tr, u_out)
+    events = []
+    bad = np.flatnonzero(~np.isfinite(u_out))
+    if len(bad):
+        events.append({"t": float(signals["t"][bad[0]]), "reason": EVENTS[4]})
+        u_out[~np.isfinite(u_out)] = 0.0
+        comp_tr[~np.isfinite(comp_tr)] = 0.0
+    out = {k: np.asarray(v) for k, v in signals.items()}
+    out["u_comp"] = u_out
+    attrs = {"source": "replay", "sample_rate_hz": float(cfg["run"]["sample_rate_hz"]),
+             "producer": f"fcls {__version__}", "title": title, "compensator": comp.name,
+             "config": to_json(cfg)}
+    if label:
+        attrs["label"] = label
+    return SimulationResult(
+        attrs=attrs, signals=out, units={k: dict(SIGNALS).get(k, "") for k in out},
+        traces={name: comp_tr[i] for i, (name, _) in enumerate(comp.trace)},
+        trace_units=dict(comp.trace), state=comp.final_state(comp_s), events=events, config=cfg)

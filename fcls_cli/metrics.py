@@ -209,6 +209,11 @@ def median_bump(rm):
     return None if s is None else s["median"]
 
 
+def signals_median_bump(signals, options=MetricOptions()):
+    """Median bump of a run given its signals dict (``t``, ``v_ref``, ``v_m``), or None."""
+    return median_bump(run_metrics(signals["t"], signals["v_ref"], signals["v_m"], options))
+
+
 def reduction_factor(baseline_bump, bump):
     """``bump(none) / bump(compensator)``; None where undefined."""
     if baseline_bump is None or bump is None or bump <= 0.0:

@@ -11,7 +11,7 @@ from pathlib import Path
 from fcls_cli import log as logmod
 from fcls_cli.config import ConfigBuilder
 from fcls_cli.loop import simulate
-from fcls_cli.metrics import median_bump, run_metrics
+from fcls_cli.metrics import signals_median_bump
 
 
 def build_config(preset="fcls2001", reference=None, duration=None, sets=(), config_file=None,
@@ -45,5 +45,4 @@ def run_simulation(cfg, out, force=False, title="", progress=None):
 
 def quick_metrics(result):
     """Median reversal bump of a result (rad/s), or None if it has no reversal."""
-    s = result.signals
-    return median_bump(run_metrics(s["t"], s["v_ref"], s["v_m"]))
+    return signals_median_bump(result.signals)
