@@ -33,7 +33,7 @@ SIGNAL_UNITS = {
 }
 # Units any other dataset may carry.
 KNOWN_UNITS = {"s", "rad", "rad/s", "rad/s^2", "V", "A", "N", "N m", "N m/rad", "N m s/rad",
-               "kg m^2", "N m/V", "V s/rad", "V/rad", "1", "", "count", "Hz"}
+               "kg m^2", "N m/V", "V s/rad", "V/rad", "V/(N m)", "1", "", "count", "Hz"}
 REQUIRED = ("t", "x_m", "v_m", "u")
 # Required unless the log is a rig import, which may lack what the rig did not record.
 REQUIRED_UNLESS_RIG = ("v_ref", "u_fb", "u_comp")

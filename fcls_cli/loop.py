@@ -32,6 +32,7 @@ from fcls_cli.compensators.base import (
     COMP_FT,
     IN_AREF,
     IN_DT,
+    IN_OPEN,
     IN_T,
     IN_UFB,
     IN_VM,
@@ -390,10 +391,11 @@ def run_estimator(comp_fn, comp_p, comp_s, inputs, comp_tr, u_out):
 def estimate_open_loop(cfg, signals, reference, label=None, title=""):
     """Run the configured compensator on a log's measured signals, with no plant.
 
-    The compensator sees exactly what the rig's software saw (``t, v_ref, x_ref,
-    a_ref, x_m, v_m, u_fb``), so an adaptive law shows what its estimates would
-    have converged to on that run (thesis Figures 4-6, 4-7, 4-9). Its output is
-    recorded as ``u_comp`` but applied to nothing.
+    The compensator sees what the rig's software saw (``t, v_ref, x_ref, a_ref,
+    x_m, v_m``) and, as its learning signal, the logged applied control minus its
+    own output (``IN_OPEN``: what the PI would have supplied had it been running),
+    so an adaptive law shows what its estimates converge to on that run (thesis
+    Figures 4-6, 4-7, 4-9). Its output is recorded as ``u_comp``, applied to nothing.
     """
     n = len(signals["t"])
     dt = 1.0 / cfg["run"]["sample_rate_hz"]
@@ -407,8 +409,9 @@ def estimate_open_loop(cfg, signals, reference, label=None, title=""):
     inputs[IN_AREF] = reference.a_ref
     inputs[IN_XM] = signals["x_m"]
     inputs[IN_VM] = signals["v_m"]
-    inputs[IN_UFB] = signals["u_fb"]
+    inputs[IN_UFB] = signals["u"]  # the applied control; kernels subtract their own output
     inputs[IN_DT] = dt
+    inputs[IN_OPEN] = 1.0
     comp_tr = np.zeros((len(comp.trace), n))
     u_out = np.zeros(n)
     run_estimator(comp.kernel, comp_p, comp_s, inputs, comp_tr, u_out)

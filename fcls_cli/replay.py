@@ -248,7 +248,7 @@ def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
         if t.exists() and not force:
             raise UsageError(f"{t}: exists; use --force to overwrite")
     if open_loop:
-        log.require(["v_ref", "x_m", "v_m", "u_fb"], "by --open-loop")
+        log.require(["v_ref", "x_m", "v_m", "u"], "by --open-loop")
     base = base_config(log, params_file, sets)
     ref = log_reference(log)
     saved = None
@@ -297,6 +297,7 @@ def _replay_one(log, ref, variant, cfg, saved, train_periods, open_loop, progres
     comp_cls = COMPENSATORS[variant.name]
     training = {}
     state = None
+    learning_curve = {}
     if comp_cls.family == "learning":
         if saved is not None:
             state = saved[0]
@@ -309,6 +310,8 @@ def _replay_one(log, ref, variant, cfg, saved, train_periods, open_loop, progres
             state = trained.state
             training["train_periods"] = train_periods
             training["training_events"] = trained.events
+            learning_curve = {f"train_{k}": v for k, v in trained.analysis.items()}
+            del trained
         training.setdefault("train_periods", 0)
     if open_loop:
         result = estimate_open_loop(cfg, log.signals, ref, label=variant.label,
@@ -317,6 +320,9 @@ def _replay_one(log, ref, variant, cfg, saved, train_periods, open_loop, progres
         result = simulate(cfg, reference=ref, comp_state=state, label=variant.label,
                           title=log.attrs.get("title") or "", progress=progress)
         result.attrs["source"] = "replay"
+    for key, data in learning_curve.items():  # the learning curve: bump per training period
+        result.analysis[key] = data
+        result.analysis_units[key] = "s" if key.endswith("_t") else "rad/s"
     return result, training
 
 

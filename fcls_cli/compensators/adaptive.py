@@ -16,12 +16,12 @@ from fcls_cli.compensators.base import (
     COMP_SIG,
     IN_AREF,
     IN_DT,
-    IN_UFB,
     IN_VM,
     IN_VREF,
     IN_XM,
     IN_XREF,
     Compensator,
+    feedback_part,
 )
 from fcls_cli.compensators.common import MODE, NOMINAL, fp_increment, nominal_plant, relay, sgn
 from fcls_cli.model import friction
@@ -52,7 +52,8 @@ def coulomb_kernel(p, s, inp, tr):
     margin = p[C_MARGIN]
     if margin > 0.0 and abs(inp[IN_VREF]) >= margin:
         return u  # hold a_hat outside the margin (adjustment 2)
-    k, mu, b, dt, ufb, veps = p[C_K], p[C_MU], p[C_B], inp[IN_DT], inp[IN_UFB], p[C_VEPS]
+    k, mu, b, dt, veps = p[C_K], p[C_MU], p[C_B], inp[IN_DT], p[C_VEPS]
+    ufb = feedback_part(inp, u)
     if two and v * vp < 0.0:
         # the direction changed: each direction's k|v|^mu term returns to zero separately
         new, old = (CS_APOS, CS_ANEG) if v > 0.0 else (CS_ANEG, CS_APOS)
@@ -155,8 +156,8 @@ def lugre1_kernel(p, s, inp, tr):
     s[LS_VPREV] = v
     if p[L_MARGIN] > 0.0 and abs(inp[IN_VREF]) >= p[L_MARGIN]:
         return u
-    s[LS_A] += fp_increment(p[L_K], p[L_MU], p[L_B], v, vp, inp[IN_UFB], inp[IN_DT],
-                            p[L_VEPS])
+    s[LS_A] += fp_increment(p[L_K], p[L_MU], p[L_B], v, vp, feedback_part(inp, u),
+                            inp[IN_DT], p[L_VEPS])
     return u
 
 
@@ -167,7 +168,7 @@ class LuGre1Compensator(Compensator):
     family = "adaptive"
     doc = "one-parameter adaptive LuGre, thesis §3.3, §4.5 (naive or exact internal model)"
     params = (
-        Param("k", float, 0.05, "V/(N m)/(rad/s)^mu", "observer gain (see docs)", low=0.0,
+        Param("k", float, 0.2, "V/(N m)/(rad/s)^mu", "observer gain (see docs)", low=0.0,
               strict_low=True),
         Param("mu", float, 0.5, "", "observer exponent", low=0.0, strict_low=True),
         Param("a_init", float, None, "V/(N m)", "initial a_hat (default 1/Km: 6.25)",

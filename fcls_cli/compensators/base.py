@@ -10,7 +10,9 @@ pointer and does not know which one it runs::
 - ``s``: float64 state vector, updated in place (causal: the kernel first
   computes ``u_comp`` from what sample k shows, then updates its state),
 - ``inp``: what the rig's software saw at sample k, indexed by ``IN_*``
-  (``t, v_ref, x_ref, a_ref, x_m, v_m, u_fb, dt``),
+  (``t, v_ref, x_ref, a_ref, x_m, v_m, u_fb, dt, open``); with ``open = 1`` (open-loop
+  estimation on a log) ``inp[IN_UFB]`` is the *applied* control, and an adaptive law
+  takes its feedback part as that minus its own output (:func:`feedback_part`),
 - ``tr``: the row of estimates to trace at this sample (``trace`` names).
 
 The kernel returns ``u_comp`` in V.
@@ -19,7 +21,7 @@ The kernel returns ``u_comp`` in V.
 from __future__ import annotations
 
 import numpy as np
-from numba import types
+from numba import njit, types
 
 from fcls_cli.schema import Param, defaults
 
@@ -27,8 +29,21 @@ COMP_SIG = types.float64(types.float64[:], types.float64[:], types.float64[:],
                          types.float64[:])
 COMP_FT = types.FunctionType(COMP_SIG)
 
-IN_T, IN_VREF, IN_XREF, IN_AREF, IN_XM, IN_VM, IN_UFB, IN_DT = range(8)
-N_IN = 8
+IN_T, IN_VREF, IN_XREF, IN_AREF, IN_XM, IN_VM, IN_UFB, IN_DT, IN_OPEN = range(9)
+N_IN = 9
+
+
+@njit(cache=True)
+def feedback_part(inp, u_own):
+    """The PI's share ``w - f(v, a_hat)`` that the update laws learn from.
+
+    Closed loop: ``u_fb`` itself. Open loop on a log (the compensator's output was
+    not applied): the logged control minus the compensator's own output, which is
+    what the PI would have had to supply had the compensator been running.
+    """
+    if inp[IN_OPEN] != 0.0:
+        return inp[IN_UFB] - u_own
+    return inp[IN_UFB]
 
 
 class Compensator:

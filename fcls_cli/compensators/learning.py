@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from fcls_cli.compensators.base import COMP_SIG, IN_UFB, IN_VREF, Compensator
+from fcls_cli.compensators.base import COMP_SIG, IN_VREF, Compensator, feedback_part
 from fcls_cli.errors import UsageError
 from fcls_cli.schema import Param
 
@@ -61,7 +61,7 @@ def lfffc_kernel(p, s, inp, tr):
     i, f = bspline2(c, inp[IN_VREF])
     u = (1.0 - f) * w[i] + f * w[i + 1]
     gamma = p[P_GAMMA]
-    ufb = inp[IN_UFB]
+    ufb = feedback_part(inp, u)
     if p[P_ONLINE] != 0.0:
         d0 = gamma * (1.0 - f) * ufb
         d1 = gamma * f * ufb
