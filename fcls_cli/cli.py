@@ -45,6 +45,17 @@ class FclsGroup(click.Group):
         except click.UsageError as exc:
             # click's own usage errors: keep them to one line as well
             raise CommandError(exc.format_message(), 2) from None
+        except (click.ClickException, click.exceptions.Exit, click.Abort, KeyboardInterrupt,
+                SystemExit):
+            raise
+        except MemoryError:
+            raise CommandError("out of memory", 1) from None
+        except Exception as exc:  # a bug: still one line, the traceback with -vv
+            if ctx.obj is not None and getattr(ctx.obj, "level", 0) >= 2:
+                raise
+            first = str(exc).splitlines()[0] if str(exc) else ""
+            raise CommandError(f"internal error: {type(exc).__name__}: {first} "
+                               "(rerun with -vv for the traceback)", 1) from None
 
 
 def _on_sigterm(signum, frame):
@@ -189,7 +200,7 @@ def compensate(v, log, out_dir, specs, params_file, sets, train_periods, weights
     base = next((o.median_bump for o in outcomes if o.label == "none"), None)
     for o in outcomes:
         line = f"{o.label:<16} {o.path}"
-        if o.median_bump is not None:
+        if o.median_bump is not None and not o.events:
             line += f"  median bump {o.median_bump:.4g} rad/s"
             if base and not open_loop:
                 line += f"  factor {base / o.median_bump:.3g}"
@@ -198,6 +209,66 @@ def compensate(v, log, out_dir, specs, params_file, sets, train_periods, weights
         for ev in o.events:
             line += f"  [{ev['reason']} at t = {ev['t']:.3f} s]"
         v.result(line)
+
+
+EPILOG_REPORT = """\b
+Examples:
+  fcls report replay/ -o report.html
+  fcls report replay/*.h5 -o report.html --json metrics.json --csv metrics.csv
+"""
+
+
+@main.command(epilog=EPILOG_REPORT)
+@click.argument("logs", nargs=-1, required=True, type=click.Path())
+@click.option("-o", "--output", "out", required=True, type=click.Path(dir_okay=False),
+              help="The HTML report (one self-contained file).")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False),
+              help="Also write the metrics as JSON.")
+@click.option("--csv", "csv_path", type=click.Path(dir_okay=False),
+              help="Also write one CSV row per run.")
+@click.option("--baseline", default="none", show_default=True,
+              help="Label or compensator of the baseline run.")
+@click.option("--title", default="", help="Report title.")
+@click.option("--thesis", type=click.Choice(["simulation", "rig"]), default=None,
+              help="Show the thesis's results next to the tool's (labels as `make thesis`).")
+@click.option("--pre", type=float, default=0.1, show_default=True,
+              help="Reversal window before the reversal, s.")
+@click.option("--post", type=float, default=0.5, show_default=True,
+              help="Reversal window after the reversal, s.")
+@click.option("--stuck-threshold", type=float, default=0.1, show_default=True,
+              help="|v_m| below this while |v_ref| is above it counts as stuck, rad/s.")
+@click.option("--warmup", type=float, default=0.5, show_default=True,
+              help="Fraction of each run whose reversals are warm-up (excluded).")
+@click.option("--force", is_flag=True, help="Overwrite existing outputs.")
+@click.pass_obj
+def report(v, logs, out, json_path, csv_path, baseline, title, thesis, pre, post,
+           stuck_threshold, warmup, force):
+    """Compare the reversal bump across compensators in a self-contained HTML report.
+
+    LOGS are log files or directories (every *.h5 in them). Logs are grouped by
+    scenario (reference, plant, PI settings); different scenarios are never compared.
+    """
+    from fcls_cli.errors import UsageError
+    from fcls_cli.metrics import MetricOptions
+    from fcls_cli.report import make_report
+
+    if pre < 0 or post <= 0 or stuck_threshold < 0 or not 0.0 <= warmup < 1.0:
+        raise UsageError("--pre >= 0, --post > 0, --stuck-threshold >= 0, 0 <= --warmup < 1")
+    options = MetricOptions(pre=pre, post=post, stuck_threshold=stuck_threshold, warmup=warmup)
+    command = " ".join(["fcls", *sys.argv[1:]]) if sys.argv else "fcls report"
+    rep = make_report(logs, out, json_path, csv_path, baseline, options, title, command, thesis,
+                      force)
+    v.result(f"wrote {out}: {len(rep.inputs)} logs in {len(rep.scenarios)} scenario(s)")
+    for sc in rep.scenarios:
+        for e in sc.entries:
+            line = f"  [{sc.index}] {e.label:<16}"
+            b = e.stat("bump")
+            line += f" median bump {b:.4g} rad/s" if b is not None else " no complete reversal"
+            if e.factor is not None:
+                line += f"  factor {e.factor:.3g}"
+            if e.diverged:
+                line += f"  {e.diverged}"
+            v.result(line)
 
 
 @main.command()

@@ -176,7 +176,7 @@ def run_metrics(t, v_ref, v_m, options=MetricOptions(), period=None):
     if revs:
         t_warm = t[0] + options.warmup * (t[-1] - t[0])
         for r in revs:
-            r.warmup = r.t < t_warm
+            r.warmup = bool(r.t < t_warm)
         if all(r.warmup for r in revs):
             revs[-1].warmup = False
     evaluated = [r for r in revs if not r.warmup]

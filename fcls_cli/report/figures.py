@@ -1,0 +1,205 @@
+"""Report figures (matplotlib, Agg backend), returned as PNG data URIs.
+
+Only draws what :mod:`fcls_cli.report.data` prepared; computes no physics.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+DPI = 96
+SKIP_TRACES = {"d", "u_net", "z_hat", "F_hat", "periods_learned"}
+
+
+def _uri(fig):
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=DPI, metadata={"Software": None})
+    plt.close(fig)
+    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+def _colors(entries):
+    cmap = plt.get_cmap("tab10")
+    return {e.label: cmap(i % 10) for i, e in enumerate(entries)}
+
+
+def factor_bars(sc):
+    """Bar chart of reduction factors (``bump(baseline) / bump``)."""
+    rows = [(e.label, e.factor) for e in sc.entries if e.factor is not None]
+    if not rows:
+        return None
+    col = _colors(sc.entries)
+    fig, ax = plt.subplots(figsize=(7.5, 0.45 * len(rows) + 1.2))
+    labels = [r[0] for r in rows][::-1]
+    vals = [r[1] for r in rows][::-1]
+    ax.barh(labels, vals, color=[col[lbl] for lbl in labels])
+    for y, v in enumerate(vals):
+        ax.text(v, y, f" {v:.3g}", va="center", fontsize=9)
+    ax.axvline(1.0, color="k", lw=0.8)
+    ax.set_xlabel(f"reversal-bump reduction factor against '{sc.baseline}'")
+    ax.set_xscale("log")
+    ax.set_xlim(right=max(vals) * 2.5)
+    fig.tight_layout()
+    return _uri(fig)
+
+
+def reversal_zoom(sc):
+    """One reversal, every compensator overlaid: reference, measured velocity, error."""
+    entries = [e for e in sc.entries if e.plot.zoom_t is not None]
+    if not entries:
+        return None
+    col = _colors(sc.entries)
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6.2), sharex=True)
+    ref = entries[0].plot
+    a1.plot(ref.zoom_t, ref.zoom_v_ref, "k--", lw=1.2, label="v_ref")
+    for e in entries:
+        p = e.plot
+        a1.plot(p.zoom_t, p.zoom_v_m, color=col[e.label], lw=1.0, label=e.label)
+        a2.plot(p.zoom_t, p.zoom_v_ref - p.zoom_v_m, color=col[e.label], lw=1.0)
+    a1.set_ylabel("velocity (rad/s)")
+    lim = np.max(np.abs(ref.zoom_v_ref)) * 1.1
+    a1.set_ylim(-lim, lim)
+    a1.legend(fontsize=8, ncol=3, loc="upper left")
+    a2.axhline(0, color="k", lw=0.6)
+    a2.set_ylabel("error v_ref - v_m (rad/s)")
+    a2.set_xlabel(f"time from the reversal at t = {sc.zoom_reversal:.3f} s (s)")
+    for a in (a1, a2):
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    return _uri(fig)
+
+
+def error_over_run(sc):
+    """Velocity error over the whole run (min/max envelope where decimated)."""
+    col = _colors(sc.entries)
+    n = len(sc.entries)
+    fig, axes = plt.subplots(n, 1, figsize=(8, 1.1 * n + 1.0), sharex=True, squeeze=False)
+    for ax, e in zip(axes[:, 0], sc.entries, strict=True):
+        p = e.plot
+        ax.fill_between(p.env_t, p.env_lo, p.env_hi, color=col[e.label], lw=0.4)
+        ax.set_ylabel(e.label, rotation=0, ha="right", fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[-1, 0].set_xlabel("time (s)")
+    fig.suptitle("velocity error v_ref - v_m (rad/s)", fontsize=10)
+    fig.tight_layout()
+    return _uri(fig)
+
+
+def compensation_vs_velocity(sc):
+    """Compensation u_comp (V) against v_ref, whole range and near zero (Figures 4-14, 4-23)."""
+    entries = [e for e in sc.entries if e.plot.comp_v is not None and e.compensator != "none"]
+    if not entries:
+        return None
+    col = _colors(sc.entries)
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.8))
+    for e in entries:
+        p = e.plot
+        a1.plot(p.comp_v, p.comp_u, ".", ms=1.5, color=col[e.label], label=e.label)
+        a2.plot(p.near_v, p.near_u, ".", ms=2, color=col[e.label])
+    # scale to the runs that completed: a diverged law's output would flatten the rest
+    ok = [e.plot for e in entries if not e.diverged] or [e.plot for e in entries]
+    for ax, arrays in ((a1, [p.comp_u for p in ok]), (a2, [p.near_u for p in ok])):
+        arrays = [a for a in arrays if a is not None and len(a)]
+        if arrays:
+            lim = max(float(np.percentile(np.abs(a), 99.5)) for a in arrays) * 1.4 or 1.0
+            ax.set_ylim(-lim, lim)
+    a1.set_title("whole range", fontsize=9)
+    a2.set_title("|v_ref| < 4 rad/s" + (" (stopped runs may leave the axes)"
+                                         if any(e.diverged for e in entries) else ""),
+                 fontsize=9)
+    for a in (a1, a2):
+        a.set_xlabel("v_ref (rad/s)")
+        a.grid(alpha=0.3)
+    a1.set_ylabel("u_comp (V)")
+    a1.legend(fontsize=7, markerscale=5)
+    fig.tight_layout()
+    return _uri(fig)
+
+
+def estimator_traces(sc):
+    """Every compensator's estimates over the run."""
+    panels = []
+    for e in sc.entries:
+        shown = []
+        for k, v in e.plot.traces.items():
+            y = v[1]
+            if k in SKIP_TRACES or not np.any(y):  # an estimate that is off (all zero)
+                continue
+            if any(np.array_equal(y, other) for other in shown):  # e.g. one direction only
+                continue
+            shown.append(y)
+            panels.append((e, k, v))
+    if not panels:
+        return None
+    col = _colors(sc.entries)
+    ncol = 3
+    nrow = (len(panels) + ncol - 1) // ncol
+    fig, axes = plt.subplots(nrow, ncol, figsize=(10, 2.1 * nrow + 0.4), squeeze=False)
+    for ax, (e, k, (t, y, units)) in zip(axes.flat, panels, strict=False):
+        ax.plot(t, y, color=col[e.label], lw=1.0)
+        ax.set_title(f"{e.label}: {k}" + (f" ({units})" if units else ""), fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(panels):]:
+        ax.axis("off")
+    fig.tight_layout()
+    return _uri(fig)
+
+
+def bump_per_period(sc):
+    """Reversal bump per reference period, and learning curves of training."""
+    runs = [e for e in sc.entries if e.plot.period_bump is not None]
+    trains = [e for e in sc.entries if e.plot.train_bump is not None]
+    if not runs and not trains:
+        return None
+    col = _colors(sc.entries)
+    fig, axes = plt.subplots(1, 2 if trains else 1, figsize=(9 if trains else 7, 3.6),
+                             squeeze=False)
+    a1 = axes[0, 0]
+    for e in runs:
+        a1.plot(e.plot.period_t, e.plot.period_bump, "o-", ms=3, color=col[e.label],
+                label=e.label)
+    a1.set_xlabel("time (s)")
+    a1.set_ylabel("largest bump in the period (rad/s)")
+    a1.set_yscale("log")
+    a1.grid(alpha=0.3)
+    a1.legend(fontsize=7)
+    if trains:
+        a2 = axes[0, 1]
+        for e in trains:
+            a2.plot(np.arange(1, len(e.plot.train_bump) + 1), e.plot.train_bump, lw=1.2,
+                    color=col[e.label], label=e.label)
+        a2.set_xlabel("training period")
+        a2.set_title("learning curves (training)", fontsize=9)
+        a2.set_yscale("log")
+        a2.grid(alpha=0.3)
+        a2.legend(fontsize=7)
+    fig.tight_layout()
+    return _uri(fig)
+
+
+FIGURES = (
+    ("factors", factor_bars),
+    ("zoom", reversal_zoom),
+    ("error", error_over_run),
+    ("compensation", compensation_vs_velocity),
+    ("estimates", estimator_traces),
+    ("periods", bump_per_period),
+)
+
+
+def draw(report):
+    """Fill every scenario's ``figures`` (name -> data URI)."""
+    for sc in report.scenarios:
+        for name, fn in FIGURES:
+            uri = fn(sc)
+            if uri is not None:
+                sc.figures[name] = uri
+    return report
