@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 OUT := out
 
 .DEFAULT_GOAL := help
-.PHONY: help demo test test-slow bench lint format clean
+.PHONY: help venv demo thesis test test-slow bench lint format clean
 
 help: ## List the targets
 	@grep -hE '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
@@ -20,11 +20,41 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP) ## Create .venv and install fcls with its test tools
 
-demo: $(STAMP) ## Simulate the thesis's scenario and print where the results are
+demo: $(STAMP) ## Simulate the thesis's scenario, replay it through every compensator, report
 	@mkdir -p $(OUT)/demo
-	$(FCLS) simulate --force --title "thesis scenario: PI alone" -o $(OUT)/demo/run.h5
-	$(FCLS) info $(OUT)/demo/run.h5 | head -8
-	@echo "demo log: $(abspath $(OUT)/demo/run.h5)"
+	$(FCLS) simulate --force --duration 60 --title "thesis scenario: fcls2001, sine 20 rad/s" -o $(OUT)/demo/run.h5
+	$(FCLS) compensate $(OUT)/demo/run.h5 -o $(OUT)/demo/replay --force
+	$(FCLS) report $(OUT)/demo/replay -o $(OUT)/demo/report.html --json $(OUT)/demo/metrics.json --force
+	@echo "report: $(abspath $(OUT)/demo/report.html)"
+
+THESIS := $(OUT)/thesis
+RIG := --reference turnaround --duration 60 --set sensors.encoder_resolution=1.32e-5 \
+	--set sensors.tacho_noise=0.05 --set plant.Fc_pos=2.0388e-3 --set plant.Fc_neg=2.2427e-3 \
+	--set plant.Fs_neg=2.816e-3 --set disturbances.drift=ramp --set disturbances.drift_amount=0.3
+
+thesis: $(STAMP) ## The thesis's comparison in two reports: ideal simulation and a rig-like plant
+	@mkdir -p $(THESIS)
+	$(FCLS) simulate --force --duration 60 -o $(THESIS)/sim.h5
+	$(FCLS) simulate --force --preset spreeuwers1999 --duration 20 -o $(THESIS)/spreeuwers.h5
+	$(FCLS) simulate --force $(RIG) -o $(THESIS)/rig.h5
+	$(FCLS) compensate $(THESIS)/sim.h5 -o $(THESIS)/sim --force --compensator coulomb \
+	  --compensator coulomb-lim1000=coulomb:margin=4,tanh_gain=1000 \
+	  --compensator coulomb-lim10=coulomb:margin=4,tanh_gain=10 --compensator lugre1
+	$(FCLS) compensate $(THESIS)/spreeuwers.h5 -o $(THESIS)/spreeuwers --force --compensator lugre4 \
+	  --compensator lugre4-20kHz=lugre4:controller.comp_rate=20 \
+	  --compensator lugre4-zero=lugre4:theta1_init=0,theta2_init=0,theta3_init=0,theta4_init=0 \
+	  --compensator lugre4_robust
+	$(FCLS) compensate $(THESIS)/rig.h5 -o $(THESIS)/rig --force --compensator lfffc --compensator lfffc2 \
+	  --compensator coulomb-all=coulomb:tanh_gain=4,margin=4,two_directions=true --compensator lugre1 \
+	  --compensator lugre1-naive=lugre1:integration=naive --compensator lugre4 --compensator lugre4_robust \
+	  --compensator fixed
+	$(FCLS) report $(THESIS)/sim $(THESIS)/spreeuwers --thesis simulation --force \
+	  --title "Thesis chapter 3: simulation (fcls2001 sine; spreeuwers1999 for LuGre(4))" \
+	  -o $(THESIS)/simulation.html --csv $(THESIS)/simulation.csv
+	$(FCLS) report $(THESIS)/rig --thesis rig --force --csv $(THESIS)/rig.csv \
+	  --title "Thesis chapter 4: rig-like plant (turnaround, sensors, per-direction friction, drift)" \
+	  -o $(THESIS)/rig.html
+	@echo "reports: $(abspath $(THESIS)/simulation.html) $(abspath $(THESIS)/rig.html)"
 
 test: $(STAMP) ## Run the test suite (fast checks; under a few minutes)
 	$(PY) -m pytest -q

@@ -96,6 +96,25 @@ def main(ctx, verbose, quiet):
     ctx.obj = Verbosity(-1 if quiet else verbose)
 
 
+def _set_verbosity(ctx, param, value):
+    """-q/-v given after the subcommand name act like the global ones."""
+    if ctx.obj is None:
+        ctx.obj = Verbosity(0)
+    if param.name == "quiet" and value:
+        ctx.obj.level = -1
+    elif param.name == "verbose" and value:
+        ctx.obj.level = max(ctx.obj.level, 0) + value
+    return value
+
+
+def verbosity_options(f):
+    """Add -q/-v to a subcommand."""
+    f = click.option("-v", "--verbose", count=True, expose_value=False, callback=_set_verbosity,
+                     help="More messages (repeatable).")(f)
+    return click.option("-q", "--quiet", is_flag=True, expose_value=False,
+                        callback=_set_verbosity, help="Only errors.")(f)
+
+
 def _progress(n_total, verbosity):
     """A progress callback for long runs on a terminal, else None."""
     if verbosity.level < 0 or not sys.stderr.isatty() or n_total < 500_000:
@@ -129,6 +148,7 @@ def run_options(f):
 
 
 @main.command(epilog=EPILOG_SIMULATE)
+@verbosity_options
 @run_options
 @click.option("--reference", default=None, help="Reference: sine, turnaround, triangle, log.")
 @click.option("--duration", type=float, default=None, help="Run length in s (default 20).")
@@ -171,6 +191,7 @@ Examples:
 
 
 @main.command(epilog=EPILOG_COMPENSATE)
+@verbosity_options
 @click.argument("log", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", "out_dir", required=True, type=click.Path(file_okay=False),
               help="Output directory: one replay log per compensator, <label>.h5.")
@@ -219,6 +240,7 @@ Examples:
 
 
 @main.command(epilog=EPILOG_REPORT)
+@verbosity_options
 @click.argument("logs", nargs=-1, required=True, type=click.Path())
 @click.option("-o", "--output", "out", required=True, type=click.Path(dir_okay=False),
               help="The HTML report (one self-contained file).")
@@ -272,6 +294,7 @@ def report(v, logs, out, json_path, csv_path, baseline, title, thesis, pre, post
 
 
 @main.command()
+@verbosity_options
 @click.argument("log", type=click.Path(dir_okay=True))
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @click.pass_obj

@@ -48,6 +48,9 @@ class Variant:
 def parse_variant(spec):
     """Parse ``NAME``, ``NAME:KEY=VALUE,...`` or ``LABEL=NAME:KEY=VALUE,...``.
 
+    A ``KEY`` is a key of the compensator, or ``SECTION.KEY`` of a run section for
+    this variant only (for example ``controller.comp_rate=20``).
+
     Examples
     --------
     >>> parse_variant("coulomb-all=coulomb:tanh_gain=4,margin=4").label
@@ -155,7 +158,17 @@ def training_reference(log, ref, periods):
 def variant_config(base, variant, sets):
     """``base`` with the variant's compensator and its ``--set`` keys applied."""
     cfg = copy.deepcopy(base)
-    values = {"name": variant.name, **variant.overrides}
+    run_keys = {k: v for k, v in variant.overrides.items() if "." in k}
+    values = {"name": variant.name,
+              **{k: v for k, v in variant.overrides.items() if "." not in k}}
+    if run_keys:  # SECTION.KEY=VALUE in a variant: run settings of this variant only
+        b = ConfigBuilder()
+        b.cfg = cfg
+        for k, v in run_keys.items():
+            if k.split(".", 1)[0] not in SECTIONS:
+                raise UsageError(f"--compensator {variant.label}: {k}: only run sections "
+                                 f"({', '.join(SECTIONS)}) take SECTION.KEY")
+            b.set(f"{k}={v}")
     params = {p.name for p in COMPENSATORS[variant.name].params}
     for s in sets:
         lhs, _, value = s.partition("=")

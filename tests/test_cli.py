@@ -42,6 +42,8 @@ def test_simulate_writes_a_valid_log(tmp_path):
 def test_quiet_prints_nothing(tmp_path):
     r = run("-q", "simulate", "--duration", "1", "-o", str(tmp_path / "q.h5"))
     assert r.exit_code == 0 and r.output == ""
+    r = run("simulate", "-q", "--duration", "1", "-o", str(tmp_path / "q2.h5"))
+    assert r.exit_code == 0 and r.output == ""
 
 
 def test_config_and_params_files(tmp_path):

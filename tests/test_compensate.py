@@ -1,6 +1,7 @@
 """``fcls compensate``: replays, training, open loop, and bad input (CliRunner)."""
 
 import json
+import re
 
 import h5py
 import numpy as np
@@ -82,7 +83,7 @@ def test_every_compensator_on_a_rig_like_run(rig_like_log, tmp_path):
     out = tmp_path / "rig"
     r = cli("compensate", rig_like_log, "-o", out)
     assert r.exit_code == 0, r.output
-    assert "nan" not in r.output.lower()
+    assert not re.search(r"(?i)\bnan\b", r.output)
     files = {p.stem for p in out.glob("*.h5")}
     assert files == set(COMPENSATORS)
     for name in COMPENSATORS:

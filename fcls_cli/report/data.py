@@ -11,7 +11,6 @@ to separate scenarios, each saying what differs.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 from dataclasses import dataclass, field
@@ -157,24 +156,34 @@ def _thin(n, points):
 
 
 def scenario_key(log):
-    """What must be equal for two logs to be compared."""
+    """What must be equal for two logs to be compared (besides the reference samples).
+
+    The reference itself is compared sample by sample over the first
+    ``REFERENCE_HEAD`` samples both logs have (:func:`same_reference`), so a run
+    that stopped early still belongs to its scenario.
+    """
     cfg = log.config or {}
-    v_ref = log.signals.get("v_ref")
-    # the planned reference: its first samples and the configured duration (a run that
-    # stopped early is still the same scenario)
-    head = np.ascontiguousarray(v_ref[:REFERENCE_HEAD]) if v_ref is not None else np.zeros(0)
-    digest = hashlib.sha256(head.tobytes()).hexdigest()[:16]
     planned = cfg.get("run", {}).get("duration", log.duration)
     plant = {k: cfg.get("plant", {}).get(k) for k in PLANT_KEYS}
     pi = {k: cfg.get("controller", {}).get(k) for k in PI_KEYS}
     return {
-        "reference": {"v_ref_head_sha256": digest, "duration": planned,
-                      "sample_rate_hz": float(log.attrs["sample_rate_hz"])},
+        "reference": {"duration": planned, "sample_rate_hz": float(log.attrs["sample_rate_hz"])},
         "plant": plant,
         "controller": pi,
         "sensors": cfg.get("sensors", {}),
         "disturbances": cfg.get("disturbances", {}),
     }
+
+
+def reference_head(log):
+    """The first samples of ``v_ref`` that identify the reference."""
+    return np.array(log.signals["v_ref"][:REFERENCE_HEAD])
+
+
+def same_reference(a, b):
+    """Equal reference samples over the length both heads have."""
+    m = min(len(a), len(b))
+    return m > 0 and np.array_equal(a[:m], b[:m])
 
 
 def _describe(log):
@@ -272,7 +281,7 @@ def entry_from_log(path, options):
         title=log.attrs.get("title") or "", created_utc=log.attrs.get("created_utc") or "",
         samples=log.n, duration=log.duration, events=log.events, training=training,
         metrics=rm.to_dict(), estimates=estimates, config=log.config or {}, plot=plot)
-    return entry, scenario_key(log), _describe(log)
+    return entry, (scenario_key(log), reference_head(log)), _describe(log)
 
 
 def build_report(paths, baseline="none", options=None, title="", command="",
@@ -301,7 +310,7 @@ def build_report(paths, baseline="none", options=None, title="", command="",
         entry, key, desc = entry_from_log(path, options)
         inputs.append((str(path), entry.sha256))
         for g in groups:
-            if g[0] == key:
+            if g[0][0] == key[0] and same_reference(g[0][1], key[1]):
                 g[2].append(entry)
                 break
         else:
@@ -310,10 +319,12 @@ def build_report(paths, baseline="none", options=None, title="", command="",
     for i, (key, desc, entries) in enumerate(groups, start=1):
         _unique_labels(entries)
         entries.sort(key=lambda e: 0 if baseline in (e.label, e.compensator) else 1)
-        sc = Scenario(index=i, key=key, description=desc, entries=entries, baseline=baseline)
+        sc = Scenario(index=i, key=key[0], description=desc, entries=entries, baseline=baseline)
         _choose_zoom(sc, baseline)
         if i > 1:
-            sc.differs = _diff(groups[0][0], key)
+            sc.differs = _diff(groups[0][0][0], key[0])
+            if not same_reference(groups[0][0][1], key[1]):
+                sc.differs.insert(0, "reference: other v_ref samples")
         base = next((e for e in entries if e.label == baseline), None) or next(
             (e for e in entries if e.compensator == baseline), None)
         if base is None:
