@@ -261,10 +261,12 @@ Examples:
               help="|v_m| below this while |v_ref| is above it counts as stuck, rad/s.")
 @click.option("--warmup", type=float, default=0.5, show_default=True,
               help="Fraction of each run whose reversals are warm-up (excluded).")
+@click.option("--figures", "figures_dir", type=click.Path(file_okay=False),
+              help="Also write every figure as PNG into this directory.")
 @click.option("--force", is_flag=True, help="Overwrite existing outputs.")
 @click.pass_obj
 def report(v, logs, out, json_path, csv_path, baseline, title, thesis, pre, post,
-           stuck_threshold, warmup, force):
+           stuck_threshold, warmup, figures_dir, force):
     """Compare the reversal bump across compensators in a self-contained HTML report.
 
     LOGS are log files or directories (every *.h5 in them). Logs are grouped by
@@ -279,7 +281,7 @@ def report(v, logs, out, json_path, csv_path, baseline, title, thesis, pre, post
     options = MetricOptions(pre=pre, post=post, stuck_threshold=stuck_threshold, warmup=warmup)
     command = " ".join(["fcls", *sys.argv[1:]]) if sys.argv else "fcls report"
     rep = make_report(logs, out, json_path, csv_path, baseline, options, title, command, thesis,
-                      force)
+                      force, figures_dir=figures_dir)
     v.result(f"wrote {out}: {len(rep.inputs)} logs in {len(rep.scenarios)} scenario(s)")
     for sc in rep.scenarios:
         for e in sc.entries:

@@ -260,8 +260,8 @@ class LuGre4Compensator(Compensator):
                 low=0.0, optional=True) for i in range(1, 5)),
         Param("relay_gain", float, 1000.0, "s/rad", "tanh(gain d) for sgn(d); 0 = relay",
               low=0.0),
-        Param("boundary", float, 0.0, "rad/s", "boundary layer on sgn(d): sat(d/boundary)",
-              low=0.0),
+        Param("boundary", float, 0.0, "rad/s", "boundary layer on sgn(d): sat(d/boundary); "
+              "none = 2 dt Fs / J (a per-sample loop gain of 1/2)", low=0.0, optional=True),
         Param("dead_zone", float, 0.0, "rad/s", "no adaptation while |d| <= dead_zone",
               low=0.0),
         Param("leakage", float, 0.0, "1/s", "leakage of theta towards theta_init", low=0.0),
@@ -293,7 +293,12 @@ class LuGre4Compensator(Compensator):
         v = self.values
         p = np.zeros(N_G)
         p[G_LAMBDA], p[G_KD], p[G_KM] = v["lambda"], v["Kd"], self.plant["Km"]
-        p[G_RELAY], p[G_BL], p[G_DEAD], p[G_LEAK] = (v["relay_gain"], v["boundary"],
+        boundary = v["boundary"]
+        if boundary is None:
+            # the saturated relay theta3 sat(d/phi) has gain theta3/phi on d; sampled at dt its
+            # per-sample loop gain dt theta3 / (phi J) must stay well below 2: choose 1/2
+            boundary = 2.0 * self.dt * self.plant["Fs"] / self.plant["J"]
+        p[G_RELAY], p[G_BL], p[G_DEAD], p[G_LEAK] = (v["relay_gain"], boundary,
                                                      v["dead_zone"], v["leakage"])
         p[G_REFV] = float(v["reference_velocity"])
         for i in range(4):
@@ -324,7 +329,9 @@ class LuGre4RobustCompensator(LuGre4Compensator):
     - ``theta2_init = sigma2`` (the steady-sliding viscous slope, as the rig's own
       theta_init did) and no ``|v| sgn(d)`` term (``theta4 = 0``, ``gamma4 = 0``);
     - the regressor uses ``v_ref`` (no relay on tacho noise);
-    - a boundary layer of 0.2 rad/s on ``sgn(d)``;
+    - a boundary layer on ``sgn(d)`` sized for the sampling rate, ``2 dt Fs / J`` (the
+      saturated relay's per-sample loop gain ``dt theta3 / (boundary J)`` is then 1/2,
+      where a thinner layer chatters: 0.2 rad/s on ``spreeuwers1999`` gives 3.6);
     - no adaptation inside a dead zone ``|d| <= 0.05`` rad/s, a leakage of
       0.01 1/s towards theta_init, and a projection onto ``[0, 3 |theta_init|]``.
     """
@@ -332,7 +339,7 @@ class LuGre4RobustCompensator(LuGre4Compensator):
     name = "lugre4_robust"
     doc = "LuGre(4) with boundary layer, dead zone, leakage, projection (robust variant)"
     params = tuple(
-        Param(p.name, p.kind, {"boundary": 0.2, "dead_zone": 0.05, "leakage": 0.01,
+        Param(p.name, p.kind, {"boundary": None, "dead_zone": 0.05, "leakage": 0.01,
                                "theta_bound": 3.0, "reference_velocity": True,
                                "relay_gain": 0.0, "gamma4": 0.0}.get(p.name, p.default),
               p.units, p.doc, p.low, p.high, p.strict_low, p.choices, p.optional)

@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+import base64
 import contextlib
 import csv
 import io
@@ -18,7 +19,7 @@ from fcls_cli.metrics import MetricOptions
 
 def make_report(paths, out_html, json_path=None, csv_path=None, baseline="none",
                 options=None, title="", command="", thesis=None, force=False,
-                generated_utc=None):
+                generated_utc=None, figures_dir=None):
     """Build the report of ``paths`` and write the HTML (and JSON, CSV) atomically.
 
     Returns the :class:`fcls_cli.report.data.Report`.
@@ -44,12 +45,25 @@ def make_report(paths, out_html, json_path=None, csv_path=None, baseline="none",
         w.writeheader()
         w.writerows(data.to_csv_rows(rep))
         texts[Path(csv_path)] = buf.getvalue()
+    blobs = {}
+    if figures_dir is not None:
+        figures_dir = Path(figures_dir)
+        if not figures_dir.is_dir():
+            raise UsageError(f"{figures_dir}: not a directory")
+        for sc in rep.scenarios:
+            for name, uri in sc.figures.items():
+                blobs[figures_dir / f"scenario{sc.index}-{name}.png"] = base64.b64decode(
+                    uri.split(",", 1)[1])
     tmps = []
     try:
         for path, text in texts.items():
             tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
             tmps.append((tmp, path))
             tmp.write_text(text, encoding="utf-8")
+        for path, blob in blobs.items():
+            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+            tmps.append((tmp, path))
+            tmp.write_bytes(blob)
         for tmp, path in tmps:
             os.replace(tmp, path)
         tmps = []
