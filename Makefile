@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 OUT := out
 
 .DEFAULT_GOAL := help
-.PHONY: help venv demo thesis test test-slow bench lint format clean
+.PHONY: help venv demo sample-data thesis test test-slow bench lint format clean
 
 help: ## List the targets
 	@grep -hE '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
@@ -20,12 +20,16 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP) ## Create .venv and install fcls with its test tools
 
-demo: $(STAMP) ## Simulate the thesis's scenario, replay it through every compensator, report
+demo: $(STAMP) ## The lab workflow on sample_data/: identify, replay through every compensator, report
 	@mkdir -p $(OUT)/demo
-	$(FCLS) simulate --force --duration 60 --title "thesis scenario: fcls2001, sine 20 rad/s" -o $(OUT)/demo/run.h5
-	$(FCLS) compensate $(OUT)/demo/run.h5 -o $(OUT)/demo/replay --force
+	$(FCLS) identify sample_data/ident_*.h5 -o $(OUT)/demo/params.toml --report $(OUT)/demo/identify.html --force
+	$(FCLS) compensate sample_data/rig_turnaround.h5 --params $(OUT)/demo/params.toml -o $(OUT)/demo/replay --force
 	$(FCLS) report $(OUT)/demo/replay -o $(OUT)/demo/report.html --json $(OUT)/demo/metrics.json --force
+	@echo "identification: $(abspath $(OUT)/demo/identify.html)"
 	@echo "report: $(abspath $(OUT)/demo/report.html)"
+
+sample-data: $(STAMP) ## Regenerate sample_data/ from fixed seeds
+	$(PY) -m fcls_cli.sampledata sample_data
 
 THESIS := $(OUT)/thesis
 RIG := --reference turnaround --duration 60 --set sensors.encoder_resolution=1.32e-5 \

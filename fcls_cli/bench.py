@@ -92,6 +92,32 @@ def bench_compensators():
     return {"none_s": t_none, "ratio_to_none": rows}
 
 
+def bench_pipeline():
+    """identify on the sample data, and report on its replays (the `make demo` job)."""
+    import glob
+    import tempfile
+    from pathlib import Path
+
+    from fcls_cli.identify.pipeline import identify
+    from fcls_cli.identify.run import run_identify
+    from fcls_cli.replay import compensate
+    from fcls_cli.report import make_report
+
+    logs = sorted(glob.glob("sample_data/ident_*.h5"))
+    if not logs:
+        return None
+    identify([Path(p) for p in logs])  # warm the compiled kernels
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        run_identify(logs, f"{tmp}/p.toml")
+        t_id = time.perf_counter() - t0
+        compensate("sample_data/rig_turnaround.h5", f"{tmp}/replay", params_file=f"{tmp}/p.toml")
+        t0 = time.perf_counter()
+        make_report([f"{tmp}/replay"], f"{tmp}/r.html")
+        t_rep = time.perf_counter() - t0
+    return {"identify_s": t_id, "report_s": t_rep}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="fcls-bench", description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=1000, help="runs in the batch benchmark")
@@ -116,6 +142,11 @@ def main(argv=None):
           f"{b['elapsed_s']:.1f} s (target < 60 s), {b['per_run_ms']:.1f} ms per run; peak RSS "
           f"main {b['peak_rss_main_mb']:.0f} MB, largest worker {b['peak_rss_worker_mb']:.0f} MB "
           f"(target < 2048 MB)")
+    res["pipeline"] = bench_pipeline()
+    if res["pipeline"]:
+        p = res["pipeline"]
+        print(f"identify on sample_data/ident_*.h5: {p['identify_s']:.1f} s (target < 10 s); "
+              f"report on the demo replays: {p['report_s']:.1f} s (target < 15 s)")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(res, fh, indent=2)

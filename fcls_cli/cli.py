@@ -7,6 +7,7 @@ parameters, outputs). Every error is one line on stderr, without traceback.
 from __future__ import annotations
 
 import json
+import os
 import signal
 import sys
 
@@ -48,6 +49,10 @@ class FclsGroup(click.Group):
         except (click.ClickException, click.exceptions.Exit, click.Abort, KeyboardInterrupt,
                 SystemExit):
             raise
+        except BrokenPipeError:  # `fcls ... | head`: the reader left; stop quietly
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+            raise SystemExit(0) from None
         except MemoryError:
             raise CommandError("out of memory", 1) from None
         except Exception as exc:  # a bug: still one line, the traceback with -vv
@@ -293,6 +298,89 @@ def report(v, logs, out, json_path, csv_path, baseline, title, thesis, pre, post
             if e.diverged:
                 line += f"  {e.diverged}"
             v.result(line)
+
+
+EPILOG_IDENTIFY = """\b
+Examples:
+  fcls identify exp.h5 ramps.h5 cosine.h5 presliding.h5 -o params.toml --report identify.html
+  fcls identify rig_ramps.h5 --experiment torque_ramps --assume J=7.9e-6 -o fs.toml
+"""
+
+
+@main.command(epilog=EPILOG_IDENTIFY)
+@verbosity_options
+@click.argument("logs", nargs=-1, required=True, type=click.Path())
+@click.option("-o", "--output", "out", required=True, type=click.Path(dir_okay=False),
+              help="The parameter file (TOML; its [plant] table is --params for other commands).")
+@click.option("--report", "report_path", type=click.Path(dir_okay=False),
+              help="Also write an HTML report of the fits.")
+@click.option("--experiment", default=None,
+              help="Experiment of a log whose config does not say: exp_torque, torque_ramps, "
+                   "cosine_position, presliding.")
+@click.option("--assume", "assumptions", multiple=True, metavar="KEY=VALUE",
+              help="A value the data cannot determine (recorded as assumed).")
+@click.option("--v-min", type=float, default=0.5, show_default=True,
+              help="Step 1: use samples with |v| above this, rad/s.")
+@click.option("--forgetting", type=float, default=1.0, show_default=True,
+              help="Step 1: EWRLS forgetting factor (0 < lambda <= 1).")
+@click.option("--zeta", type=float, default=1.0, show_default=True,
+              help="Damping for sigma1 = 2 zeta sqrt(sigma0 J) - sigma2.")
+@click.option("--force", is_flag=True, help="Overwrite existing outputs.")
+@click.pass_obj
+def identify(v, logs, out, report_path, experiment, assumptions, v_min, forgetting, zeta, force):
+    """Identify the stick's LuGre friction from identification experiments (thesis §3.1)."""
+    from fcls_cli.identify import run as idrun
+
+    command = " ".join(["fcls", *sys.argv[1:]]) if sys.argv else "fcls identify"
+    result = idrun.run_identify(logs, out, report_path, experiment, assumptions, v_min,
+                                forgetting, zeta, force, command)
+    for name, e in result.estimates.items():
+        std = f" ± {e.std:.2g}" if e.std is not None else ""
+        v.result(f"{name:<8} = {e.value:.6g}{std} {e.units}")
+    for name, value in result.assumed.items():
+        v.result(f"{name:<8} = {value:.6g} (assumed)")
+    for name, reason in result.not_identified.items():
+        v.result(f"{name:<8} not identified: {reason}")
+    for s in result.steps:
+        if s.status != "ran":
+            v.result(f"step {s.step} {s.status}: {s.message}")
+    v.result(f"wrote {out}")
+
+
+EPILOG_IMPORT = """\b
+Examples:
+  fcls import rig.csv --columns t,x_m,v_m,u -o rig.h5
+  fcls import run.mat --columns t=time,x_m=pos,v_m=tacho,u=current \\
+      --calibration x_m=1.32e-5,22610 --calibration v_m=-4.226288,-0.0022 -o run.h5
+  fcls import export.txt --mapping rig_mapping.toml --experiment torque_ramps -o ramps.h5
+"""
+
+
+@main.command("import", epilog=EPILOG_IMPORT)
+@verbosity_options
+@click.argument("file", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", "out", required=True, type=click.Path(dir_okay=False),
+              help="The log to write.")
+@click.option("--columns", default=None, metavar="SIG,SIG,... | SIG=COL,...",
+              help="Column map: signals in column order, or SIGNAL=NAME/INDEX pairs.")
+@click.option("--mapping", type=click.Path(dir_okay=False),
+              help="TOML with [columns], [calibration.SIGNAL] gain/offset, [import] rate_hz.")
+@click.option("--calibration", multiple=True, metavar="SIGNAL=GAIN,OFFSET",
+              help="SI = GAIN * (raw - OFFSET) for one signal (repeatable).")
+@click.option("--rate", type=float, default=None, help="Sample rate (Hz) if there is no t.")
+@click.option("--experiment", default=None, help="The identification experiment it holds.")
+@click.option("--title", default="", help="Free text stored in the log.")
+@click.option("--force", is_flag=True, help="Overwrite an existing output.")
+@click.pass_obj
+def import_(v, file, out, columns, mapping, calibration, rate, experiment, title, force):
+    """Import a rig export (CSV/whitespace text or MATLAB .mat) as a log, SI at the shaft."""
+    from fcls_cli import importers
+
+    log = importers.import_file(file, out, importers.parse_columns(columns) if columns else None,
+                                importers.parse_calibration(calibration), rate, mapping,
+                                experiment, title, force)
+    v.result(f"wrote {out}: {log.n} samples at {log.attrs['sample_rate_hz']:g} Hz, signals "
+             f"{', '.join(log.signals)}")
 
 
 @main.command()

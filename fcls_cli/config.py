@@ -160,6 +160,7 @@ class ConfigBuilder:
         self.cfg["preset"] = preset
         self._ref_values = {}
         self._comp_values = {}
+        self._explicit = set()  # (section, key) set by a file or --set
         for section in ("plant", "controller"):
             self.cfg[section].update(PRESETS[preset][section])
 
@@ -180,6 +181,7 @@ class ConfigBuilder:
             self._comp_values.update(values)
         elif section in SECTIONS:
             apply_values(section, self.cfg[section], values, SECTIONS[section], where)
+            self._explicit.update((section, k) for k in values)
         else:
             msg = f"unknown section [{section}]; valid sections: " + ", ".join(
                 [*SECTIONS, "reference", "compensator"])
@@ -219,7 +221,13 @@ class ConfigBuilder:
         missing = [k for k in ("J", "Fc", "Fs", "vs", "sigma0", "sigma1", "sigma2", "Km")
                    if k not in values]
         if missing:
-            raise UsageError(f"{path}: [plant] is missing {', '.join(missing)}")
+            why = doc.get("not_identified", {})
+            hint = ""
+            if isinstance(why, dict) and any(k in why for k in missing):
+                keys = [k for k in missing if k in why]
+                hint = " (" + "; ".join(f"{k} was not identified: {why[k]}" for k in keys) + \
+                    f"; rerun fcls identify with --assume {keys[0]}=VALUE)"
+            raise UsageError(f"{path}: [plant] is missing {', '.join(missing)}{hint}")
         extra = {k: v for k, v in plant.items() if k not in values}
         if extra:
             bad = ", ".join(f"{k} = {v!r}" for k, v in extra.items())
@@ -247,6 +255,9 @@ class ConfigBuilder:
         cfg["compensator"] = build_section_named(
             "compensator", self._comp_values, cfg["compensator"]["name"], COMPENSATORS,
             lambda c: c.params)
+        for key, value in REFERENCES[cfg["reference"]["name"]].controller_defaults.items():
+            if ("controller", key) not in self._explicit:
+                cfg["controller"][key] = value
         check_plant(cfg["plant"])
         check_controller(cfg["controller"])
         if cfg["disturbances"]["drift"] != "none" and cfg["disturbances"]["drift"] == "heating" \

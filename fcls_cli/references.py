@@ -54,6 +54,8 @@ class Reference:
     name = ""
     doc = ""
     params: tuple[Param, ...] = ()
+    # controller settings the experiment needs, applied where the user sets none
+    controller_defaults: dict = {}
 
     def build(self, values, t):
         """Return :class:`ReferenceSignals` for sample times ``t``."""
@@ -162,6 +164,118 @@ class FromLog(Reference):
         return ReferenceSignals(v, x, a, np.zeros_like(t), "velocity", estimate_period(v, dt))
 
 
+class ExpTorque(Reference):
+    """Open-loop torque ``u = u_start exp(growth t) sin(2 pi f t)``, clipped at ``u_max``.
+
+    Step 1 of the identification (thesis §3.1): gross sliding in both directions with
+    growing velocity, so inertia, viscous and Coulomb friction separate.
+    """
+
+    name = "exp_torque"
+    doc = "identification step 1: open-loop exponentially growing torque, both directions"
+    params = (
+        Param("u_start", float, 0.02, "V", "initial torque amplitude", low=0.0, strict_low=True),
+        Param("growth", float, 0.05, "1/s", "exponential growth rate of the amplitude", low=0.0),
+        Param("frequency", float, 2.0, "Hz", "direction changes per second / 2", low=0.0,
+              strict_low=True),
+        Param("u_max", float, 0.04, "V", "amplitude limit", low=0.0, strict_low=True),
+    )
+
+    def build(self, values, t):
+        amp = np.minimum(values["u_start"] * np.exp(values["growth"] * t), values["u_max"])
+        u = amp * np.sin(2.0 * math.pi * values["frequency"] * t)
+        z = np.zeros_like(t)
+        return ReferenceSignals(z, z.copy(), z.copy(), u, "open_loop", None)
+
+
+class TorqueRamps(Reference):
+    """Open-loop staircase of linear torque ramps with growing peaks (thesis Figure 3-2).
+
+    Ramp i goes from 0 to ``±(u_first + i u_step)`` and back at ``rate``, alternating
+    direction, with ``rest`` seconds at zero torque before each ramp.
+    """
+
+    name = "torque_ramps"
+    doc = "identification step 2: open-loop torque ramps with growing peaks (breakaway)"
+    params = (
+        Param("u_first", float, 0.012, "V", "peak of the first ramp", low=0.0, strict_low=True),
+        Param("u_step", float, 0.002, "V", "peak increase per ramp", low=0.0),
+        Param("rate", float, 0.05, "V/s", "ramp rate", low=0.0, strict_low=True),
+        Param("ramps", int, 10, "", "number of ramps", low=1, high=10000),
+        Param("rest", float, 0.3, "s", "zero torque before each ramp", low=0.0),
+        Param("alternate", bool, True, "", "alternate the direction of the ramps"),
+    )
+
+    def segments(self, values):
+        """``(start, peak time, end, peak)`` of each ramp, s and V."""
+        out, t0 = [], 0.0
+        for i in range(values["ramps"]):
+            peak = values["u_first"] + i * values["u_step"]
+            sign = -1.0 if values["alternate"] and i % 2 else 1.0
+            start = t0 + values["rest"]
+            half = peak / values["rate"]
+            out.append((start, start + half, start + 2 * half, sign * peak))
+            t0 = start + 2 * half
+        return out
+
+    def build(self, values, t):
+        u = np.zeros_like(t)
+        for start, top, end, peak in self.segments(values):
+            up = (t >= start) & (t < top)
+            down = (t >= top) & (t < end)
+            u[up] = peak * (t[up] - start) / (top - start)
+            u[down] = peak * (end - t[down]) / (end - top)
+        z = np.zeros_like(t)
+        return ReferenceSignals(z, z.copy(), z.copy(), u, "open_loop", None)
+
+
+class CosinePosition(Reference):
+    """PI position tracking of ``x_d = A (cos(w t) - 1)`` with small ``A`` (step 3).
+
+    The thesis's ``x_d = A cos(w t)``, shifted so that it starts where the stick rests.
+    A P position loop (``controller.Kx``) sets the velocity command of the PI loop.
+    """
+
+    name = "cosine_position"
+    doc = "identification step 3: low-amplitude cosine position tracking (Stribeck velocity)"
+    # Below about 1.6 vs the Stribeck curve's negative slope exceeds the damping K Km of
+    # the rig's PI (K = 0.005) and the stick hunts; K = 0.05 is half the largest gain
+    # stable at 1 kHz on fcls2001 (2 J / (Km dt) = 0.099) and holds steady sliding above it.
+    controller_defaults = {"K": 0.05, "tau_I": 0.02, "anti_windup": 0.1}
+    params = (
+        Param("x_amplitude", float, 0.1, "rad", "position amplitude A", low=0.0,
+              strict_low=True),
+        Param("omega", float, 0.5, "rad/s", "angular frequency", low=0.0, strict_low=True),
+    )
+
+    def build(self, values, t):
+        A, w = values["x_amplitude"], values["omega"]
+        x = A * (np.cos(w * t) - 1.0)
+        v = -A * w * np.sin(w * t)
+        a = -A * w * w * np.cos(w * t)
+        return ReferenceSignals(v, x, a, np.zeros_like(t), "position", 2.0 * math.pi / w)
+
+
+class Presliding(Reference):
+    """Open-loop torque oscillation below breakaway, ``u = u_amplitude sin(2 pi f t)`` (step 4)."""
+
+    name = "presliding"
+    doc = "identification step 4: sub-breakaway torque oscillation (bristle stiffness)"
+    params = (
+        Param("u_amplitude", float, 0.005, "V", "torque amplitude (keep Km u well below Fs)",
+              low=0.0, strict_low=True),
+        Param("frequency", float, 0.5, "Hz", "oscillation frequency", low=0.0, strict_low=True),
+    )
+
+    def build(self, values, t):
+        u = values["u_amplitude"] * np.sin(2.0 * math.pi * values["frequency"] * t)
+        z = np.zeros_like(t)
+        return ReferenceSignals(z, z.copy(), z.copy(), u, "open_loop", None)
+
+
+EXPERIMENTS = ("exp_torque", "torque_ramps", "cosine_position", "presliding")
+
+
 def estimate_period(v, dt):
     """Motion period from the sign changes of ``v`` (median of two half periods), or None."""
     s = np.signbit(v)
@@ -171,5 +285,6 @@ def estimate_period(v, dt):
     return float(2.0 * np.median(np.diff(idx)) * dt)
 
 
-REFERENCES: dict[str, Reference] = {r.name: r for r in (Sine(), Turnaround(), Triangle(),
-                                                         FromLog())}
+REFERENCES: dict[str, Reference] = {r.name: r for r in (
+    Sine(), Turnaround(), Triangle(), FromLog(), ExpTorque(), TorqueRamps(), CosinePosition(),
+    Presliding())}

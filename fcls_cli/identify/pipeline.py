@@ -1,0 +1,380 @@
+"""``fcls identify``: logs of the identification experiments -> a parameter file.
+
+Order (each step uses what the earlier ones found): step 1 (J, Fc, sigma2), step
+2 (Fs, first pass), step 4 (sigma0), step 3 (vs), then steps 2 and 3 again with
+the Stribeck correction of the breakaway peak. A step that cannot run does not
+stop the others; the result says which ran and why the others did not.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fcls_cli import __version__
+from fcls_cli import log as logmod
+from fcls_cli.config import PLANT, default_config
+from fcls_cli.errors import DataError, UsageError
+from fcls_cli.identify import steps
+from fcls_cli.references import EXPERIMENTS
+from fcls_cli.schema import by_name
+
+PARAMS = ("J", "Fc", "Fs", "vs", "sigma0", "sigma1", "sigma2", "Km")
+DEFAULT_BAND = 1e-4  # rad: step 2's rest band with an ideal encoder and no sigma0
+UNITS = {p.name: p.units for p in PLANT}
+NEEDS = {
+    "exp_torque": ("t", "u", "x_m", "v_m"),
+    "torque_ramps": ("t", "u", "x_m", "v_m"),
+    "cosine_position": ("t", "u", "x_m", "v_m"),
+    "presliding": ("t", "u", "x_m", "v_m"),
+}
+
+
+@dataclass
+class Options:
+    """Settings of the identification (all have defaults that suit the FCLS)."""
+
+    v_min: float = 0.5  # step 1: rad/s
+    forgetting: float = 1.0  # step 1: EWRLS lambda
+    tau: float = 0.005  # step 1: pre-filter time constant, s
+    band_counts: int = 3  # step 2: rest band, encoder counts
+    min_counts: int = 5  # step 4: presliding span needed, encoder counts
+    zeta: float = 1.0  # sigma1 = 2 zeta sqrt(sigma0 J) - sigma2
+    seed: int = 0
+
+
+@dataclass
+class Experiment:
+    """One log with its conditioned signals."""
+
+    name: str
+    path: str
+    log: object
+    x: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    u: np.ndarray  # torque command centred on the sample instant, V
+    resolution: float
+
+
+@dataclass
+class IdentifyResult:
+    """Estimates, what could not be determined, checks, fit and provenance."""
+
+    estimates: dict = field(default_factory=dict)  # name -> steps.Estimate
+    assumed: dict = field(default_factory=dict)
+    not_identified: dict = field(default_factory=dict)  # name -> reason
+    steps: list = field(default_factory=list)  # StepResult (and failed/skipped ones)
+    checks: dict = field(default_factory=dict)
+    fit: dict = field(default_factory=dict)  # path -> {"nrmse_v": ...}
+    inputs: list = field(default_factory=list)  # (path, experiment, sha256)
+    version: str = __version__
+
+    def plant(self):
+        """The ``[plant]`` values (identified or assumed), name -> value."""
+        out = {k: e.value for k, e in self.estimates.items() if e.value is not None}
+        out.update(self.assumed)
+        return out
+
+
+def _experiment_of(log, path, forced):
+    if forced:
+        return forced
+    name = (log.config or {}).get("reference", {}).get("name")
+    if name in EXPERIMENTS:
+        return name
+    raise DataError(f"{path}: the log's config does not say which experiment it is; "
+                    f"give --experiment ({', '.join(EXPERIMENTS)})")
+
+
+def _resolution(log):
+    cfg = (log.config or {}).get("sensors", {})
+    res = cfg.get("encoder_resolution")
+    if isinstance(res, int | float) and res > 0:
+        return float(res)
+    if res == 0.0 and log.attrs.get("source") == "simulation":
+        return 0.0
+    x = np.unique(log.signals["x_m"])
+    if len(x) < 0.5 * len(log.signals["x_m"]) and len(x) > 1:
+        return float(np.min(np.diff(x)))  # quantised: the smallest step
+    return 0.0
+
+
+def _tacho_var(log):
+    noise = (log.config or {}).get("sensors", {}).get("tacho_noise")
+    if isinstance(noise, int | float):
+        return max(float(noise) ** 2, 1e-10)
+    dv = np.diff(log.signals["v_m"])
+    return max(float(np.median(np.abs(dv - np.median(dv)))) ** 2, 1e-10)
+
+
+def load_experiments(paths, forced=None):
+    """Read and condition every log (smoothed x, v, a; torque centred on the samples)."""
+    if forced and forced not in EXPERIMENTS:
+        raise UsageError(f"--experiment {forced!r}: choose one of {', '.join(EXPERIMENTS)}")
+    if forced and len(paths) > 1:
+        raise UsageError("--experiment applies to one log at a time")
+    out = {}
+    inputs = []
+    for path in paths:
+        log = logmod.read_log(path)
+        name = _experiment_of(log, path, forced)
+        log.require(NEEDS[name], f"by identification step {EXPERIMENTS.index(name) + 1}")
+        res = _resolution(log)
+        s = log.signals
+        x, v, a = steps.smooth_states(s["t"], s["x_m"], s["v_m"], max(res * res / 12, 1e-16),
+                                      _tacho_var(log))
+        # u[k] is held over [t_k, t_k+1): the torque that matches a(t_k) is the mean of
+        # the samples on either side of the instant
+        u = s["u"].copy()
+        u[1:] = 0.5 * (s["u"][1:] + s["u"][:-1])
+        if name in out:
+            raise UsageError(f"{path}: a second {name} log ({out[name].path}); give one per "
+                             "experiment")
+        out[name] = Experiment(name, str(path), log, x, v, a, u, res)
+        inputs.append((str(path), name, logmod.sha256(path)))
+    return out, inputs
+
+
+def _km(experiments, assume):
+    if "Km" in assume:
+        return assume["Km"], True
+    for e in experiments.values():
+        km = (e.log.config or {}).get("plant", {}).get("Km")
+        if isinstance(km, int | float) and e.log.attrs.get("source") == "simulation":
+            return float(km), False
+    return default_config()["plant"]["Km"], True
+
+
+def _run(result, number, title, fn, need=(), where=""):
+    """Run one step; a failure is recorded (with the log it came from), not raised."""
+    missing = [n for n in need if n not in result.plant()]
+    if missing:
+        result.steps.append(steps.StepResult(number, title, "skipped",
+                                             f"needs {', '.join(missing)}"))
+        return None
+    try:
+        r = fn()
+    except ValueError as exc:
+        msg = f"{where}: {exc}" if where else str(exc)
+        result.steps = [s for s in result.steps if s.step != number]
+        result.steps.append(steps.StepResult(number, title, "failed", msg))
+        return None
+    return r
+
+
+def identify(paths, experiment=None, assume=None, options=None):
+    """Identify the LuGre plant from the experiments' logs.
+
+    Parameters
+    ----------
+    paths : sequence of path-like
+    experiment : str, optional
+        The experiment of a single log whose config does not say.
+    assume : dict, optional
+        Values to use where the data cannot determine them (recorded as assumed).
+    options : Options, optional
+
+    Returns
+    -------
+    IdentifyResult
+    """
+    assume = dict(assume or {})
+    schema = by_name(PLANT)
+    for k, v in assume.items():
+        if k not in schema or k in ("model", "integrator", "substeps"):
+            raise UsageError(f"--assume {k}: not a plant parameter ({', '.join(PARAMS)})")
+        schema[k].check(v, f"--assume {k}")
+    opt = options or Options()
+    rng = np.random.default_rng(opt.seed)
+    exps, inputs = load_experiments(paths, experiment)
+    result = IdentifyResult(inputs=inputs)
+    km, km_assumed = _km(exps, assume)
+    if km_assumed:
+        result.assumed["Km"] = km
+    else:
+        result.estimates["Km"] = steps.Estimate("Km", km, 0.0, "N m/A",
+                                                "the motor constant the logs were made with")
+    for k, v in assume.items():
+        result.assumed[k] = v
+
+    def keep(step_result):
+        if step_result is None:
+            return
+        result.steps = [s for s in result.steps if s.step != step_result.step]
+        result.steps.append(step_result)
+        for name, est in step_result.estimates.items():
+            if name in assume:
+                continue
+            if est.identified:
+                result.estimates[name] = est
+                result.not_identified.pop(name, None)
+            else:
+                result.not_identified[name] = est.reason
+
+    def val(name):
+        return result.plant().get(name)
+
+    def absent(name, step):
+        result.steps.append(steps.StepResult(step, f"step {step}", "skipped",
+                                             f"no {name} log"))
+
+    e1 = exps.get("exp_torque")
+    if e1:
+        keep(_run(result, 1, "J, Fc, sigma2", lambda: steps.step1(
+            e1.log.signals["t"], e1.u, e1.v, e1.a, km, opt.v_min, opt.forgetting, opt.tau,
+            rng=rng, source=f"{e1.path} (exp_torque)"), where=e1.path))
+    else:
+        absent("exp_torque", 1)
+    e2, e3, e4 = exps.get("torque_ramps"), exps.get("cosine_position"), exps.get("presliding")
+
+    def run2(correct, elastic=0.0):
+        return _run(result, 2, "Fs", lambda: steps.step2(
+            e2.log.signals["t"], e2.u, e2.log.signals["x_m"], e2.a, km, val("J"),
+            e2.resolution, opt.band_counts, elastic, rng=rng, source=f"{e2.path} (torque_ramps)",
+            v=e2.v if correct else None, Fc=val("Fc"), sigma2=val("sigma2") or 0.0,
+            vs=val("vs") if correct else None), need=("J",), where=e2.path)
+
+    def run3():
+        return _run(result, 3, "vs", lambda: steps.step3(
+            e3.log.signals["t"], e3.u, e3.v, e3.a, km, val("J"), val("Fc"), val("Fs"),
+            val("sigma2"), val("Fc_neg"), val("Fs_neg"), rng=rng,
+            source=f"{e3.path} (cosine_position)"), need=("J", "Fc", "Fs", "sigma2"),
+            where=e3.path)
+
+    def run4():
+        return _run(result, 4, "sigma0", lambda: steps.step4(
+            e4.log.signals["t"], e4.u, e4.log.signals["x_m"], e4.a, km, val("J"),
+            e4.resolution, val("Fs"), opt.min_counts, rng=rng,
+            source=f"{e4.path} (presliding)"), need=("J",), where=e4.path)
+
+    def elastic():
+        """Rest-band allowance for the bristles' own deflection before breakaway."""
+        s0 = val("sigma0")
+        if not s0:  # not identifiable: the step-4 span still bounds it, to a count
+            s4 = next((s for s in result.steps if s.step == 4), None)
+            s0 = s4.diagnostics.get("rough_sigma0") if s4 else None
+        peak = float(np.max(np.abs(km * e2.u))) if e2 else 0.0
+        if s0:
+            return 6.0 * peak / s0  # quasi-static presliding reaches 6 Fs/sigma0 at 0.9975 Fs
+        return 0.0 if e2.resolution > 0 else DEFAULT_BAND
+
+    if e4:
+        keep(run4())  # sigma0 first (plain slope): it sets the breakaway band of step 2
+    else:
+        absent("presliding", 4)
+    if e2:
+        keep(run2(False, elastic()))
+    else:
+        absent("torque_ramps", 2)
+    if e4 and "Fs" in result.plant():
+        keep(run4())  # again, with the presliding law that needs Fs
+    if e3:
+        keep(run3())
+    else:
+        absent("cosine_position", 3)
+    if e2 and e3 and "vs" in result.estimates:
+        for _ in range(2):  # the Stribeck correction of the breakaway peak, then vs again
+            keep(run2(True, elastic()))
+            keep(run3())
+    if val("sigma0") is not None and val("J") is not None and "sigma1" not in assume:
+        s1 = 2.0 * opt.zeta * math.sqrt(val("sigma0") * val("J")) - (val("sigma2") or 0.0)
+        how = "assumed sigma0" if "sigma0" in assume else "identified sigma0"
+        result.estimates["sigma1"] = steps.Estimate(
+            "sigma1", s1, None, "N m s/rad",
+            f"damping rule sigma1 = 2 zeta sqrt(sigma0 J) - sigma2, zeta = {opt.zeta:g}, "
+            f"from the {how} (not identifiable directly)")
+    for name in PARAMS:
+        if name not in result.plant() and name not in result.not_identified:
+            result.not_identified[name] = "no step could determine it from these logs"
+    if "sigma1" in result.not_identified and "sigma0" in result.not_identified:
+        result.not_identified["sigma1"] = "follows from sigma0 (damping rule), which is not " \
+                                          "identified"
+    result.steps.sort(key=lambda s: s.step)
+    result.checks = checks(result.plant())
+    result.fit = validate(result, exps)
+    return result
+
+
+def checks(p):
+    """Physical checks and the passivity condition (Olsson et al. 1998)."""
+    out = {}
+    if all(k in p for k in ("sigma1", "sigma2", "Fs", "Fc")) and p["Fc"] > 0:
+        rhs = p["sigma1"] * (p["Fs"] - p["Fc"]) / p["Fc"]
+        out["passivity"] = bool(p["sigma2"] > rhs)
+        out["passivity_condition"] = (f"sigma2 > sigma1 (Fs - Fc) / Fc: {p['sigma2']:.4g} > "
+                                      f"{rhs:.4g}")
+    if "Fs" in p and "Fc" in p:
+        out["Fs_ge_Fc_gt_0"] = bool(p["Fs"] >= p["Fc"] > 0)
+    if "J" in p:
+        out["J_positive"] = bool(p["J"] > 0)
+    if "vs" in p:
+        out["vs_positive"] = bool(p["vs"] > 0)
+    return out
+
+
+def validate(result, exps):
+    """Simulate the identified plant on each logged experiment; NRMSE of v against the log."""
+    from fcls_cli.config import check_plant
+    from fcls_cli.loop import simulate
+
+    p = result.plant()
+    if any(k not in p for k in PARAMS):
+        return {e.path: {"skipped": "the plant is not complete (see not_identified)"}
+                for e in exps.values()}
+    out = {}
+    for e in exps.values():
+        cfg = copy.deepcopy(e.log.config or {})
+        if cfg.get("reference", {}).get("name") not in EXPERIMENTS or "plant" not in cfg:
+            out[e.path] = {"skipped": "the log's config does not describe its experiment"}
+            continue
+        base = default_config()
+        for section in ("run", "controller", "reference", "sensors", "disturbances",
+                        "safeguard", "compensator"):
+            base[section].update(cfg.get(section, {}))
+        base["plant"].update({k: float(p[k]) for k in PARAMS})
+        for k in ("Fc_pos", "Fc_neg", "Fs_pos", "Fs_neg"):
+            base["plant"][k] = float(p[k]) if k in p else None
+        base["seed"] = cfg.get("seed", 0)
+        base["run"]["duration"] = e.log.duration
+        try:
+            check_plant(base["plant"])
+        except UsageError as exc:
+            out[e.path] = {"skipped": f"the identified plant is not physical: {exc}"}
+            continue
+        sim = simulate(base)
+        n = min(sim.n, e.log.n)
+        meas = e.log.signals["v_m"][:n]
+        err = sim.signals["v_m"][:n] - meas
+        denom = float(np.sqrt(np.mean(meas ** 2))) or 1.0
+        out[e.path] = {"nrmse_v": float(np.sqrt(np.mean(err ** 2)) / denom),
+                       "experiment": e.name}
+    return out
+
+
+def to_toml_doc(result, command=""):
+    """The parameter file as a TOML document (dict for tomli_w)."""
+    plant = {k: float(v) for k, v in result.plant().items()
+             if k in PARAMS or k.endswith(("_pos", "_neg"))}
+    doc = {"plant": dict(sorted(plant.items(), key=lambda kv: (
+        PARAMS.index(kv[0]) if kv[0] in PARAMS else 99, kv[0])))}
+    doc["uncertainty"] = {k: float(e.std) for k, e in result.estimates.items()
+                          if e.std is not None and math.isfinite(e.std)}
+    doc["units"] = {k: UNITS.get(k, UNITS.get(k.split("_")[0], ""))
+                    for k in doc["plant"]}
+    doc["source"] = {k: e.source for k, e in result.estimates.items()}
+    if result.assumed:
+        doc["assumed"] = {k: float(v) for k, v in result.assumed.items()}
+    if result.not_identified:
+        doc["not_identified"] = dict(result.not_identified)
+    doc["steps"] = {f"step{s.step}": (s.status if not s.message else f"{s.status}: {s.message}")
+                    for s in result.steps}
+    doc["checks"] = result.checks
+    doc["fit"] = {k: v for k, v in result.fit.items()}
+    doc["provenance"] = {"fcls": result.version, "command": command,
+                         "inputs": [{"path": p, "experiment": n, "sha256": h}
+                                    for p, n, h in result.inputs]}
+    return doc

@@ -1,0 +1,413 @@
+"""The four identification steps, on arrays (no files).
+
+Plant for every step: ``J dv/dt = Km u - F`` with LuGre friction. Every estimate
+carries a standard error from a moving-block bootstrap (blocks of
+``BLOCK_S`` seconds, ``BOOTSTRAP`` resamples, seeded), which respects the
+correlation that filtering puts into the residuals.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numba as nb
+import numpy as np
+from filterpy.common import Q_discrete_white_noise
+from filterpy.kalman import KalmanFilter
+from scipy.signal import lfilter
+
+BLOCK_S = 0.5
+BOOTSTRAP = 100
+
+
+@dataclass
+class Estimate:
+    """One identified (or not identifiable) value."""
+
+    name: str
+    value: float | None
+    std: float | None
+    units: str
+    source: str
+    identified: bool = True
+    reason: str = ""
+
+
+@dataclass
+class StepResult:
+    """What one step produced."""
+
+    step: int
+    title: str
+    status: str  # "ran", "skipped" or "failed"
+    message: str = ""
+    estimates: dict = field(default_factory=dict)
+    diagnostics: dict = field(default_factory=dict)  # arrays for the identify report
+
+
+# ------------------------------------------------------------------ signal conditioning
+def _kf_matrices(dt, x_var, v_var, jerk_psd):
+    F = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+    Q = Q_discrete_white_noise(dim=3, dt=dt, var=jerk_psd * dt)
+    R = np.diag([max(x_var, 1e-20), max(v_var, 1e-14)])
+    return F, Q, R
+
+
+def smooth_states_filterpy(t, x_m, v_m, x_var, v_var, jerk_psd=1e9):
+    """Reference implementation of :func:`smooth_states` with filterpy (slow, for tests)."""
+    dt = float(t[1] - t[0])
+    kf = KalmanFilter(dim_x=3, dim_z=2)
+    kf.F, kf.Q, kf.R = _kf_matrices(dt, x_var, v_var, jerk_psd)
+    kf.H = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    kf.x = np.array([x_m[0], v_m[0], 0.0])
+    kf.P = np.diag([max(x_var, 1e-12), max(v_var, 1e-6), 1e4])
+    mu, cov, _, _ = kf.batch_filter(np.column_stack([x_m, v_m]))
+    xs, _, _, _ = kf.rts_smoother(mu, cov)
+    return xs[:, 0], xs[:, 1], xs[:, 2]
+
+
+@nb.njit(cache=True)
+def _kalman_rts(z, F, Q, R, x0, P0):
+    """Kalman filter (measuring the first two states) and Rauch-Tung-Striebel smoother."""
+    n = z.shape[0]
+    xs = np.empty((n, 3))
+    Ps = np.empty((n, 3, 3))
+    xp_all = np.empty((n, 3))
+    Pp_all = np.empty((n, 3, 3))
+    x = x0.copy()
+    P = P0.copy()
+    for k in range(n):
+        x = F @ x  # filterpy's batch_filter predicts before every update, the first too
+        P = F @ P @ F.T + Q
+        xp_all[k] = x
+        Pp_all[k] = P
+        # update with H = [[1, 0, 0], [0, 1, 0]]
+        S = P[:2, :2] + R
+        det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+        Si = np.empty((2, 2))
+        Si[0, 0], Si[0, 1], Si[1, 0], Si[1, 1] = S[1, 1] / det, -S[0, 1] / det, \
+            -S[1, 0] / det, S[0, 0] / det
+        K = np.ascontiguousarray(P[:, :2]) @ Si
+        y0 = z[k, 0] - x[0]
+        y1 = z[k, 1] - x[1]
+        x = x + K[:, 0] * y0 + K[:, 1] * y1
+        IKH = np.eye(3)
+        IKH[:, :2] -= K
+        P = IKH @ P @ IKH.T + K @ R @ K.T  # Joseph form, as filterpy
+        xs[k] = x
+        Ps[k] = P
+    for k in range(n - 2, -1, -1):
+        Pp = F @ Ps[k] @ F.T + Q
+        C = Ps[k] @ F.T @ np.linalg.inv(Pp)
+        xs[k] = xs[k] + C @ (xs[k + 1] - F @ xs[k])
+        Ps[k] = Ps[k] + C @ (Ps[k + 1] - Pp) @ C.T
+    return xs
+
+
+def smooth_states(t, x_m, v_m, x_var, v_var, jerk_psd=1e9):
+    """Position, velocity and acceleration by a Kalman filter and RTS smoother.
+
+    State ``[x, v, a]`` with white-jerk process noise (filterpy's
+    ``Q_discrete_white_noise``); measurements ``x_m`` (encoder, variance ``x_var``,
+    e.g. res^2/12) and ``v_m`` (tacho, variance ``v_var``). Compiled; the tests
+    check it against filterpy's ``KalmanFilter.batch_filter`` and ``rts_smoother``
+    (:func:`smooth_states_filterpy`).
+    """
+    dt = float(t[1] - t[0])
+    F, Q, R = _kf_matrices(dt, x_var, v_var, jerk_psd)
+    x0 = np.array([x_m[0], v_m[0], 0.0])
+    P0 = np.diag([max(x_var, 1e-12), max(v_var, 1e-6), 1e4])
+    xs = _kalman_rts(np.column_stack([x_m, v_m]).astype(np.float64), F, Q, R, x0, P0)
+    return xs[:, 0], xs[:, 1], xs[:, 2]
+
+
+def lowpass(y, tau, dt):
+    """``H(s) = 1/(tau s + 1)``, exact for a held input (applied alike to every signal)."""
+    if tau <= 0:
+        return np.asarray(y, float)
+    a = math.exp(-dt / tau)
+    return lfilter([1.0 - a], [1.0, -a], y, axis=0)
+
+
+@nb.njit(cache=True)
+def ewrls(phi, y, lam, p0):
+    """Exponentially weighted recursive least squares (thesis eq. 3.6).
+
+    Returns the estimate after every sample (rows) and the final ``P``.
+    """
+    n, m = phi.shape
+    theta = np.zeros(m)
+    P = np.eye(m) * p0
+    out = np.empty((n, m))
+    for k in range(n):
+        f = phi[k]
+        Pf = P @ f
+        gain = Pf / (lam + f @ Pf)
+        theta = theta + gain * (y[k] - f @ theta)
+        P = (P - np.outer(gain, Pf)) / lam
+        out[k] = theta
+    return out, P
+
+
+def weighted_lstsq(phi, y, w):
+    """Weighted least squares (the batch form of EWRLS: ``w = lambda^(N-1-k)``)."""
+    sw = np.sqrt(w)
+    theta, *_ = np.linalg.lstsq(phi * sw[:, None], y * sw, rcond=None)
+    return theta
+
+
+def block_bootstrap(fn, n, block, rng, reps=BOOTSTRAP):
+    """Standard errors of ``fn(index_array)`` by a moving-block bootstrap."""
+    block = max(1, min(block, n))
+    starts_max = n - block + 1
+    nblocks = int(math.ceil(n / block))
+    draws = []
+    for _ in range(reps):
+        starts = rng.integers(0, starts_max, nblocks)
+        idx = (starts[:, None] + np.arange(block)[None, :]).reshape(-1)[:n]
+        try:
+            draws.append(fn(idx))
+        except (np.linalg.LinAlgError, ValueError, ZeroDivisionError):
+            continue
+    if len(draws) < reps // 2:
+        return None
+    return np.std(np.asarray(draws, float), axis=0, ddof=1)
+
+
+# ------------------------------------------------------------------ step 1
+def step1(t, u, v, a, km, v_min=0.5, lam=1.0, tau=0.005, per_direction=True, rng=None,
+          source=""):
+    """J, sigma2, Fc from gross sliding: ``Km u = J a + sigma2 v + Fc sgn(v)``.
+
+    Signals low-pass filtered by the same ``H(s)``; only samples with
+    ``|v| > v_min`` that lie more than ``5 tau`` after the last sample with
+    ``|v| <= v_min`` (the filter's memory of the reversal, where this model does
+    not hold); estimated by EWRLS with forgetting factor ``lam``. With
+    ``per_direction`` the Coulomb level is fitted per sign of ``v`` as well.
+    """
+    rng = rng or np.random.default_rng(0)
+    dt = float(t[1] - t[0])
+    y = lowpass(km * u, tau, dt)
+    phi_full = lowpass(np.column_stack([a, v, np.sign(v)]), tau, dt)
+    slow = np.abs(v) <= v_min
+    last_slow = np.maximum.accumulate(np.where(slow, np.arange(len(v)), -10**9))
+    keep = ~slow & (np.arange(len(v)) - last_slow > 5 * tau / dt)
+    n = int(np.count_nonzero(keep))
+    if n < 200:
+        raise ValueError(f"only {n} samples with |v| > {v_min:g} rad/s (need 200)")
+    phi, yy = phi_full[keep], y[keep]
+    traj, _ = ewrls(phi, yy, lam, 1e6)
+    theta = traj[-1]
+    w = lam ** np.arange(n - 1, -1, -1, dtype=float)
+    block = int(BLOCK_S / dt)
+    se = block_bootstrap(lambda i: weighted_lstsq(phi[i], yy[i], w[i]), n, block, rng)
+    se = se if se is not None else np.full(3, np.nan)
+    tk = t[keep]
+    src = (f"step 1: {source}, {n} samples with |v| > {v_min:g} rad/s, "
+           f"t = {tk[0]:.3f}..{tk[-1]:.3f} s")
+    est = {
+        "J": Estimate("J", float(theta[0]), float(se[0]), "kg m^2", src),
+        "sigma2": Estimate("sigma2", float(theta[1]), float(se[1]), "N m s/rad", src),
+        "Fc": Estimate("Fc", float(theta[2]), float(se[2]), "N m", src),
+    }
+    diag = {"t": tk, "y": yy, "fit": phi @ theta, "traj_t": tk, "traj": traj}
+    if per_direction:
+        pos = (v > 0)[keep]
+        phi2 = np.column_stack([phi[:, 0], phi[:, 1], np.where(pos, phi[:, 2], 0.0),
+                                np.where(~pos, phi[:, 2], 0.0)])
+        th2 = weighted_lstsq(phi2, yy, w)
+        se2 = block_bootstrap(lambda i: weighted_lstsq(phi2[i], yy[i], w[i]), n, block, rng)
+        se2 = se2 if se2 is not None else np.full(4, np.nan)
+        # the sign column is -1 for v < 0: the fitted coefficient is Fc_neg itself
+        diff, dse = th2[2] - th2[3], math.hypot(se2[2], se2[3])
+        diag["Fc_dir"] = (float(th2[2]), float(th2[3]), float(se2[2]), float(se2[3]))
+        if abs(diff) > 3 * dse and abs(diff) > 0.02 * abs(theta[2]):
+            est["Fc_pos"] = Estimate("Fc_pos", float(th2[2]), float(se2[2]), "N m", src)
+            est["Fc_neg"] = Estimate("Fc_neg", float(th2[3]), float(se2[3]), "N m", src)
+    return StepResult(1, "J, Fc, sigma2 from gross sliding", "ran", estimates=est,
+                      diagnostics=diag)
+
+
+# ------------------------------------------------------------------ step 2
+def ramp_segments(u, min_len=20):
+    """Index ranges ``[i0, i1)`` where the torque is on (``|u|`` above 1 % of its peak)."""
+    on = np.abs(u) > 0.01 * np.max(np.abs(u))
+    edges = np.flatnonzero(np.diff(on.astype(np.int8)))
+    starts = list(edges[~on[edges]] + 1)
+    ends = list(edges[on[edges]] + 1)
+    if on[0]:
+        starts.insert(0, 0)
+    if on[-1]:
+        ends.append(len(u))
+    return [(s, e) for s, e in zip(starts, ends, strict=False) if e - s >= min_len]
+
+
+def step2(t, u, x_m, a, km, J, resolution, band_counts=3, elastic=0.0, rng=None, source="",
+          v=None, Fc=None, sigma2=0.0, vs=None):
+    """Fs from breakaway in torque ramps, per ramp and per direction.
+
+    A ramp breaks away when the position leaves its rest band
+    (``band_counts`` encoder counts, plus ``elastic``: the bristles' own
+    deflection allowance in rad); its Fs is the peak of the friction estimate
+    ``Km u - J a`` up to that moment, which is where sliding starts (with LuGre the
+    friction falls from Fs towards Fc as the stick speeds up). A LuGre stick creeps
+    before it breaks away, so that peak is ``g(v_peak) + sigma2 v_peak`` rather than Fs:
+    given ``v``, ``Fc`` and ``vs`` (step 3) it is corrected to
+    ``Fs = Fc + (F_peak - sigma2 v_peak - Fc) exp((v_peak / vs)^2)``.
+    """
+    rng = rng or np.random.default_rng(0)
+    band = band_counts * resolution + elastic
+    band = max(band, 1e-9)
+    F = km * u - J * a
+    per_dir = {1.0: [], -1.0: []}
+    rows = []
+    for i0, i1 in ramp_segments(u):
+        sign = float(np.sign(np.mean(u[i0:i1])))
+        x0 = float(np.median(x_m[max(0, i0 - 50):i0 + 1]))
+        moved = np.flatnonzero(np.abs(x_m[i0:i1] - x0) > band)
+        if len(moved) == 0:
+            rows.append((t[i0], sign, None, float(np.max(np.abs(F[i0:i1])))))
+            continue
+        k = i0 + int(moved[0])
+        j = i0 + int(np.argmax(sign * F[i0:k + 1]))
+        fs = float(sign * F[j])
+        if v is not None and Fc is not None and vs:
+            vp = abs(float(v[j]))
+            fs = Fc + (fs - sigma2 * vp - Fc) * math.exp(min((vp / vs) ** 2, 50.0))
+        per_dir[sign].append(fs)
+        rows.append((t[i0], sign, fs, float(t[k])))
+    broke = [r for r in rows if r[2] is not None]
+    if not broke:
+        peak = max((r[3] for r in rows), default=0.0)
+        raise ValueError(f"the experiment never reaches breakaway (largest torque "
+                         f"{peak:.4g} N m; raise the ramps' peaks)")
+    all_fs = np.array([r[2] for r in broke])
+    est = {}
+    src = f"step 2: {source}, {len(broke)} of {len(rows)} ramps broke away"
+
+    def combine(values):
+        values = np.asarray(values)
+        se = float(np.std(values, ddof=1) / math.sqrt(len(values))) if len(values) > 1 else None
+        return float(np.median(values)), se
+
+    fs, se = combine(all_fs)
+    est["Fs"] = Estimate("Fs", fs, se, "N m", src)
+    if per_dir[1.0] and per_dir[-1.0]:
+        fp, sp = combine(per_dir[1.0])
+        fn, sn = combine(per_dir[-1.0])
+        dse = math.hypot(sp or 0.0, sn or 0.0)
+        if abs(fp - fn) > max(3 * dse, 0.02 * fs):
+            est["Fs_pos"] = Estimate("Fs_pos", fp, sp, "N m", src + " (v > 0)")
+            est["Fs_neg"] = Estimate("Fs_neg", fn, sn, "N m", src + " (v < 0)")
+    return StepResult(2, "Fs from breakaway", "ran", estimates=est,
+                      diagnostics={"ramps": rows, "band": band})
+
+
+# ------------------------------------------------------------------ step 3
+def _rolling_std(x, w):
+    """Standard deviation over a centred window of ``w`` samples."""
+    k = np.ones(w) / w
+    m = np.convolve(x, k, mode="same")
+    m2 = np.convolve(x * x, k, mode="same")
+    return np.sqrt(np.maximum(m2 - m * m, 0.0))
+
+
+def step3(t, u, v, a, km, J, Fc, Fs, sigma2, Fc_neg=None, Fs_neg=None, rng=None, source="",
+          steady=0.1, bins=40, gamma_range=(1.05, 1000.0)):
+    """vs from steady low-velocity sliding: ``v^2 = vs^2 ln(gamma)`` (thesis eq. 3.9-3.11).
+
+    ``gamma = (Fs - Fc) / (F sgn(v) - sigma2 |v| - Fc)``, ``F = Km u - J a``. Only
+    *steady* samples are used (the velocity's spread over 50 ms below ``steady`` times
+    its mean): below about 1.6 vs the Stribeck curve's negative slope exceeds what a
+    1 kHz PI loop can damp and the stick hunts, where the steady-state relation does
+    not hold. The friction is averaged in logarithmic velocity bins per direction
+    before ``ln gamma`` is taken (so noise does not bias the logarithm); bins with
+    ``gamma`` in ``gamma_range`` are fitted through the origin, weighted by their size.
+    """
+    rng = rng or np.random.default_rng(0)
+    dt = float(t[1] - t[0])
+    F = km * u - J * a
+    spread = _rolling_std(v, max(3, int(0.05 / dt)))
+    ok = (np.abs(v) > 0) & (spread < steady * np.abs(v))
+    av = np.abs(v)
+    if np.count_nonzero(ok) < 100:
+        raise ValueError(f"only {int(np.count_nonzero(ok))} samples of steady sliding (need 100)")
+    edges = np.geomspace(max(av[ok].min(), 1e-6), av[ok].max() * 1.0001, bins + 1)
+    rows = []
+    for sign, fc, fs in ((1.0, Fc, Fs), (-1.0, Fc if Fc_neg is None else Fc_neg,
+                                         Fs if Fs_neg is None else Fs_neg)):
+        sel = ok & (np.sign(v) == sign)
+        idx = np.digitize(av[sel], edges) - 1
+        fv, vv = (F * sign)[sel], av[sel]
+        for b in range(bins):
+            inb = idx == b
+            cnt = int(np.count_nonzero(inb))
+            if cnt < 20:
+                continue
+            den = fv[inb].mean() - sigma2 * vv[inb].mean() - fc
+            if den <= 0 or fs <= fc:
+                continue
+            gam = (fs - fc) / den
+            if gamma_range[0] <= gam <= gamma_range[1]:
+                # the square of the bin's mean speed: noise would inflate mean(v^2)
+                rows.append((math.log(gam), float(np.mean(vv[inb])) ** 2, cnt))
+    if len(rows) < 3:
+        raise ValueError(f"only {len(rows)} velocity bins of steady sliding in the Stribeck "
+                         "region (need 3): move slower, or stiffen the loop")
+    lg, y, w = (np.array(c, float) for c in zip(*rows, strict=True))
+    theta = float(np.sum(w * lg * y) / np.sum(w * lg * lg))
+
+    def refit(i):
+        return float(np.sum(w[i] * lg[i] * y[i]) / np.sum(w[i] * lg[i] * lg[i]))
+
+    se = block_bootstrap(refit, len(rows), 1, rng)
+    vs = math.sqrt(max(theta, 0.0))
+    vs_se = None if se is None or vs == 0 else float(se) / (2 * vs)
+    src = (f"step 3: {source}, {int(np.count_nonzero(ok))} steady samples in {len(rows)} "
+           "velocity bins")
+    return StepResult(3, "vs from low-velocity motion", "ran",
+                      estimates={"vs": Estimate("vs", vs, vs_se, "rad/s", src)},
+                      diagnostics={"lng": lg, "v2": y, "theta": theta})
+
+
+# ------------------------------------------------------------------ step 4
+def step4(t, u, x_m, a, km, J, resolution, Fs=None, min_counts=5, rng=None, source=""):
+    """sigma0 from presliding, where ``Km u ~ sigma0 z`` and ``z ~ x``.
+
+    The bristle deflection is reconstructed from the measured friction
+    ``F = Km u - J a`` along the path, ``dz = (1 - F sgn(dx)/Fs) dx`` (the
+    quasi-static LuGre presliding law; ``z = x`` if Fs is unknown), and
+    ``sigma0`` is the least-squares slope of F against it. If the presliding
+    displacement spans fewer than ``min_counts`` encoder counts, sigma0 is not
+    identifiable from the data and is reported as such.
+    """
+    rng = rng or np.random.default_rng(0)
+    span = float(np.ptp(x_m))
+    if resolution > 0 and span < min_counts * resolution:
+        counts = span / resolution
+        F = km * u - J * a
+        rough = float(np.ptp(F)) / max(span, resolution)  # good to a count: for bands only
+        reason = (f"presliding displacement spans {counts:.1f} encoder counts "
+                  f"({span:.3g} rad at {resolution:.3g} rad/count), fewer than {min_counts}: "
+                  "the encoder cannot resolve it")
+        return StepResult(4, "sigma0 from presliding", "ran", estimates={
+            "sigma0": Estimate("sigma0", None, None, "N m/rad", f"step 4: {source}",
+                               identified=False, reason=reason)},
+            diagnostics={"span": span, "resolution": resolution, "rough_sigma0": rough})
+    F = km * u - J * a
+    dx = np.diff(x_m, prepend=x_m[0])
+    corr = 1.0 - (F * np.sign(dx) / Fs if Fs else 0.0)
+    z = np.cumsum(np.clip(corr, 0.0, None) * dx)
+    A = np.column_stack([z, np.ones_like(z)])
+    theta, *_ = np.linalg.lstsq(A, F, rcond=None)
+    dt = float(t[1] - t[0])
+    se = block_bootstrap(lambda i: np.linalg.lstsq(A[i], F[i], rcond=None)[0][0], len(F),
+                         int(BLOCK_S / dt), rng)
+    src = f"step 4: {source}, {len(F)} samples, displacement {span:.3g} rad"
+    if theta[0] <= 0:
+        raise ValueError("the torque does not rise with the displacement (no presliding)")
+    return StepResult(4, "sigma0 from presliding", "ran", estimates={
+        "sigma0": Estimate("sigma0", float(theta[0]), None if se is None else float(se),
+                           "N m/rad", src)},
+        diagnostics={"z": z, "F": F, "slope": float(theta[0]), "offset": float(theta[1])})

@@ -1,0 +1,181 @@
+"""``fcls identify`` round trips and ``fcls import`` (seeded simulations of the experiments)."""
+
+import math
+import tomllib
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from scipy.io import savemat
+
+from fcls_cli.cli import main
+from fcls_cli.identify import steps
+from fcls_cli.identify.pipeline import identify
+from fcls_cli.log import read_log
+from fcls_cli.loop import simulate
+from tests.conftest import make_config
+
+EXPERIMENTS = {"exp_torque": 20.0, "torque_ramps": 12.0, "cosine_position": 25.0,
+               "presliding": 10.0}
+TRUE = make_config()["plant"]
+
+
+def experiment_logs(directory, *sets, seed=1):
+    paths = []
+    for name, duration in EXPERIMENTS.items():
+        path = directory / f"{name}.h5"
+        cfg = make_config(f"run.duration={duration}", *sets, reference=name)
+        cfg["seed"] = seed
+        simulate(cfg).to_hdf5(path)
+        paths.append(path)
+    return paths
+
+
+def rel(result, name):
+    return result.plant()[name] / TRUE[name] - 1.0
+
+
+@pytest.fixture(scope="module")
+def ideal(tmp_path_factory):
+    d = tmp_path_factory.mktemp("ideal")
+    return d, experiment_logs(d)
+
+
+def test_ideal_round_trip(ideal):
+    _, paths = ideal
+    r = identify(paths)
+    for name, tol in (("J", 0.02), ("Fc", 0.02), ("sigma2", 0.02), ("Fs", 0.03),
+                      ("vs", 0.10), ("sigma0", 0.10)):
+        assert abs(rel(r, name)) <= tol, (name, rel(r, name))
+    p = r.plant()
+    assert p["sigma1"] == pytest.approx(2 * math.sqrt(p["sigma0"] * p["J"]) - p["sigma2"])
+    assert all(e.std is not None and e.std >= 0 for k, e in r.estimates.items()
+               if k not in ("sigma1",))
+    assert r.checks["Fs_ge_Fc_gt_0"] and r.checks["J_positive"] and "passivity" in r.checks
+    assert all(f["nrmse_v"] < 0.5 for f in r.fit.values())  # validation ran on every log
+
+
+def test_cli_writes_a_params_file_that_simulate_uses(ideal, tmp_path):
+    _, paths = ideal
+    out = tmp_path / "p.toml"
+    r = CliRunner().invoke(main, ["identify", *map(str, paths), "-o", str(out), "--report",
+                                  str(tmp_path / "id.html")])
+    assert r.exit_code == 0, r.output
+    doc = tomllib.loads(out.read_text())
+    assert set(doc["plant"]) >= {"J", "Fc", "Fs", "vs", "sigma0", "sigma1", "sigma2", "Km"}
+    assert "J" in doc["uncertainty"] and "step 1" in doc["source"]["J"]
+    assert "Km" not in doc.get("assumed", {})  # the logs' own motor constant
+    assert "<script" not in (tmp_path / "id.html").read_text().lower()
+    r = CliRunner().invoke(main, ["simulate", "--params", str(out), "--duration", "2", "-o",
+                                  str(tmp_path / "s.h5")])
+    assert r.exit_code == 0, r.output
+
+
+def test_coarse_encoder_sigma0_not_identifiable(tmp_path):
+    path = tmp_path / "pre.h5"
+    simulate(make_config("run.duration=10", "sensors.encoder_resolution=1.32e-5",
+                         reference="presliding")).to_hdf5(path)
+    exp = tmp_path / "exp.h5"
+    simulate(make_config("run.duration=20", reference="exp_torque")).to_hdf5(exp)
+    r = identify([exp, path])
+    assert "sigma0" in r.not_identified and "encoder counts" in r.not_identified["sigma0"]
+    assert "sigma0" not in r.plant() and "sigma1" in r.not_identified
+    out = tmp_path / "p.toml"
+    res = CliRunner().invoke(main, ["identify", str(exp), str(path), "-o", str(out)])
+    assert res.exit_code == 0 and "not identified" in res.output
+    doc = tomllib.loads(out.read_text())
+    assert "sigma0" in doc["not_identified"] and "sigma0" not in doc["plant"]
+    res = CliRunner().invoke(main, ["simulate", "--params", str(out), "-o",
+                                    str(tmp_path / "x.h5")])
+    assert res.exit_code == 2 and "sigma0 was not identified" in res.output
+    r2 = identify([exp, path], assume={"sigma0": 100.0})
+    assert r2.assumed["sigma0"] == 100.0 and "assumed sigma0" in r2.estimates["sigma1"].source
+
+
+@pytest.mark.slow
+def test_rig_like_round_trip(tmp_path):
+    paths = experiment_logs(tmp_path, "sensors.encoder_resolution=1.32e-5",
+                            "sensors.tacho_noise=0.05", seed=7)
+    r = identify(paths)
+    for name in ("J", "Fc", "sigma2"):
+        assert abs(rel(r, name)) <= 0.05, (name, rel(r, name))
+    assert "sigma0" in r.not_identified  # the thesis's finding on the rig's encoder
+
+
+@pytest.mark.xfail(strict=True, reason="known gap: Fs and vs from rig-like sensors are not yet "
+                                        "within 5 % / 20 % (see the README)")
+@pytest.mark.slow
+def test_rig_like_fs_and_vs(tmp_path):
+    paths = experiment_logs(tmp_path, "sensors.encoder_resolution=1.32e-5",
+                            "sensors.tacho_noise=0.05", seed=7)
+    r = identify(paths)
+    assert abs(rel(r, "Fs")) <= 0.05 and abs(rel(r, "vs")) <= 0.20
+
+
+def test_smoother_matches_filterpy():
+    rng = np.random.default_rng(3)
+    t = np.arange(3000) * 1e-3
+    x = np.sin(3 * t) + rng.normal(0, 1e-5, len(t))
+    v = 3 * np.cos(3 * t) + rng.normal(0, 0.01, len(t))
+    a = steps.smooth_states(t, x, v, 1e-10, 1e-4)
+    b = steps.smooth_states_filterpy(t, x, v, 1e-10, 1e-4)
+    for p, q in zip(a, b, strict=True):
+        np.testing.assert_allclose(p, q, rtol=0, atol=1e-6 * np.max(np.abs(q)))
+
+
+def test_bad_experiments_are_errors(ideal, tmp_path):
+    _, paths = ideal
+    weak = tmp_path / "weak.h5"
+    simulate(make_config("run.duration=3", "reference.u_first=0.005", "reference.u_step=0",
+                         "reference.ramps=3", reference="torque_ramps")).to_hdf5(weak)
+    out = tmp_path / "p.toml"
+    r = CliRunner().invoke(main, ["identify", str(paths[0]), str(weak), "-o", str(out)])
+    assert r.exit_code == 1 and "never reaches breakaway" in r.output and str(weak) in r.output
+    assert not out.exists()
+    slow = tmp_path / "slow.h5"
+    simulate(make_config("run.duration=2", "reference.u_start=0.005", "reference.u_max=0.005",
+                         reference="exp_torque")).to_hdf5(slow)
+    r = CliRunner().invoke(main, ["identify", str(slow), "-o", str(out)])
+    assert r.exit_code == 1 and "samples with |v| >" in r.output
+
+
+def test_import_text_and_mat_equal_direct(tmp_path):
+    rng = np.random.default_rng(5)
+    n = 500
+    raw = {"time": np.arange(n) / 1000.0, "position": rng.integers(22000, 23000, n) * 1.0,
+           "tacho": rng.normal(0, 0.1, n), "current": rng.normal(0, 0.01, n)}
+    header = ",".join(raw)
+    rows = np.column_stack(list(raw.values()))
+    csv = tmp_path / "rig.csv"
+    np.savetxt(csv, rows, delimiter=",", header=header, comments="", fmt="%.17g")
+    mat = tmp_path / "rig.mat"
+    savemat(mat, raw)
+    args = ["--columns", "t=time,x_m=position,v_m=tacho,u=current", "--calibration",
+            "x_m=1.32e-5,22610", "--calibration", "v_m=-4.226288,-0.0022"]
+    for src in (csv, mat):
+        r = CliRunner().invoke(main, ["import", str(src), "-o", str(tmp_path / f"{src.stem}"
+                                      f"{src.suffix[1:]}.h5"), *args])
+        assert r.exit_code == 0, r.output
+    a = read_log(tmp_path / "rigcsv.h5")
+    b = read_log(tmp_path / "rigmat.h5")
+    direct = {"t": raw["time"], "x_m": 1.32e-5 * (raw["position"] - 22610),
+              "v_m": -4.226288 * (raw["tacho"] + 0.0022), "u": raw["current"]}
+    for name, values in direct.items():
+        np.testing.assert_array_equal(a.signals[name], values)
+        np.testing.assert_array_equal(b.signals[name], values)
+    assert a.attrs["source"] == "rig"
+    assert a.config["import"]["calibration"]["x_m"]["offset"] == 22610
+
+
+def test_import_errors(tmp_path):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,x,v,u\n0,1,2,oops\n")
+    r = CliRunner().invoke(main, ["import", str(bad), "--columns", "t,x_m,v_m,u", "-o",
+                                  str(tmp_path / "o.h5")])
+    assert r.exit_code == 1 and "do not parse" in r.output and str(bad) in r.output
+    ok = tmp_path / "ok.csv"
+    ok.write_text("t,x,v,u\n0,1,2,3\n0.001,1,2,3\n")
+    r = CliRunner().invoke(main, ["import", str(ok), "--columns", "t=t,x_m=x,v_m=speed,u=u",
+                                  "-o", str(tmp_path / "o.h5")])
+    assert r.exit_code == 1 and "no column 'speed'" in r.output
+    assert not (tmp_path / "o.h5").exists()
