@@ -97,19 +97,21 @@ def test_rig_like_round_trip(tmp_path):
     paths = experiment_logs(tmp_path, "sensors.encoder_resolution=1.32e-5",
                             "sensors.tacho_noise=0.05", seed=7)
     r = identify(paths)
-    for name in ("J", "Fc", "sigma2"):
+    for name in ("J", "Fc", "sigma2", "Fs"):
         assert abs(rel(r, name)) <= 0.05, (name, rel(r, name))
     assert "sigma0" in r.not_identified  # the thesis's finding on the rig's encoder
+    # a tacho noise of 5 vs hides steady sliding near vs: reported, not guessed
+    assert "vs" in r.not_identified and "steady sliding" in r.not_identified["vs"]
 
 
-@pytest.mark.xfail(strict=True, reason="known gap: Fs and vs from rig-like sensors are not yet "
-                                        "within 5 % / 20 % (see the README)")
+@pytest.mark.xfail(strict=True, reason="known gap: vs from rig-like sensors (tacho noise "
+                                        "0.05 rad/s = 5 vs) is not identified (see the README)")
 @pytest.mark.slow
-def test_rig_like_fs_and_vs(tmp_path):
+def test_rig_like_vs(tmp_path):
     paths = experiment_logs(tmp_path, "sensors.encoder_resolution=1.32e-5",
                             "sensors.tacho_noise=0.05", seed=7)
     r = identify(paths)
-    assert abs(rel(r, "Fs")) <= 0.05 and abs(rel(r, "vs")) <= 0.20
+    assert "vs" in r.plant() and abs(rel(r, "vs")) <= 0.20
 
 
 def test_smoother_matches_filterpy():
@@ -179,3 +181,40 @@ def test_import_errors(tmp_path):
                                   "-o", str(tmp_path / "o.h5")])
     assert r.exit_code == 1 and "no column 'speed'" in r.output
     assert not (tmp_path / "o.h5").exists()
+
+
+def random_plant_round_trips(n=20, seed=2026):
+    """Identify n plants drawn over the issue's wide ranges; return the count within bounds."""
+    import tempfile
+    from pathlib import Path
+
+    from fcls_cli.identify.design import design
+    from fcls_cli.identify.pipeline import Options
+
+    rng = np.random.default_rng(seed)
+    tol = {"J": 0.02, "Fc": 0.02, "sigma2": 0.02, "Fs": 0.03, "vs": 0.10, "sigma0": 0.10}
+    good = 0
+    for _ in range(n):
+        J, Fc = 10 ** rng.uniform(-6, -3), 10 ** rng.uniform(-3, -1)
+        Fs, vs, s0 = Fc * rng.uniform(1.05, 2), 10 ** rng.uniform(-3, -1), 10 ** rng.uniform(1, 5)
+        s2 = Fc / rng.uniform(10, 100)
+        true = {"J": J, "Fc": Fc, "Fs": Fs, "vs": vs, "sigma0": s0, "sigma2": s2}
+        plant = [f"plant.{k}={v!r}" for k, v in true.items()]
+        plant.append(f"plant.sigma1={max(2 * math.sqrt(s0 * J) - s2, 0.0)!r}")
+        sets, v_min = design(J, Fc, Fs, vs, s2)
+        d = Path(tempfile.mkdtemp())
+        paths = []
+        for name, (ss, duration) in sets.items():
+            simulate(make_config(f"run.duration={duration}", *plant, *ss,
+                                 reference=name)).to_hdf5(d / f"{name}.h5")
+            paths.append(d / f"{name}.h5")
+        p = identify(paths, options=Options(v_min=v_min)).plant()
+        good += all(k in p and abs(p[k] / true[k] - 1) <= t for k, t in tol.items())
+    return good
+
+
+@pytest.mark.xfail(strict=True, reason="known gap: over the wide random ranges the bounds do "
+                                        "not yet hold for 19 of 20 draws (see the README)")
+@pytest.mark.slow
+def test_random_plants():
+    assert random_plant_round_trips() >= 19

@@ -24,6 +24,7 @@ from fcls_cli.schema import by_name
 
 PARAMS = ("J", "Fc", "Fs", "vs", "sigma0", "sigma1", "sigma2", "Km")
 DEFAULT_BAND = 1e-4  # rad: step 2's rest band with an ideal encoder and no sigma0
+NOISY_TACHO = 5e-3  # rad/s: above this tacho noise, steps 2 and 3 avoid the acceleration
 UNITS = {p.name: p.units for p in PLANT}
 NEEDS = {
     "exp_torque": ("t", "u", "x_m", "v_m"),
@@ -58,6 +59,7 @@ class Experiment:
     a: np.ndarray
     u: np.ndarray  # torque command centred on the sample instant, V
     resolution: float
+    noisy: bool = False  # the tacho's noise hides accelerations
 
 
 @dataclass
@@ -134,7 +136,8 @@ def load_experiments(paths, forced=None):
         if name in out:
             raise UsageError(f"{path}: a second {name} log ({out[name].path}); give one per "
                              "experiment")
-        out[name] = Experiment(name, str(path), log, x, v, a, u, res)
+        out[name] = Experiment(name, str(path), log, x, v, a, u, res,
+                               noisy=_tacho_var(log) > NOISY_TACHO ** 2)
         inputs.append((str(path), name, logmod.sha256(path)))
     return out, inputs
 
@@ -236,13 +239,16 @@ def identify(paths, experiment=None, assume=None, options=None):
             e2.log.signals["t"], e2.u, e2.log.signals["x_m"], e2.a, km, val("J"),
             e2.resolution, opt.band_counts, elastic, rng=rng, source=f"{e2.path} (torque_ramps)",
             v=e2.v if correct else None, Fc=val("Fc"), sigma2=val("sigma2") or 0.0,
-            vs=val("vs") if correct else None), need=("J",), where=e2.path)
+            vs=val("vs") if correct else None, noisy=e2.noisy), need=("J",), where=e2.path)
 
     def run3():
         return _run(result, 3, "vs", lambda: steps.step3(
             e3.log.signals["t"], e3.u, e3.v, e3.a, km, val("J"), val("Fc"), val("Fs"),
             val("sigma2"), val("Fc_neg"), val("Fs_neg"), rng=rng,
-            source=f"{e3.path} (cosine_position)"), need=("J", "Fc", "Fs", "sigma2"),
+            source=f"{e3.path} (cosine_position)",
+            track_error=(e3.log.signals["x_m"] - e3.log.signals["x_ref"]) if e3.noisy
+            and "x_ref" in e3.log.signals else None, resolution=e3.resolution),
+            need=("J", "Fc", "Fs", "sigma2"),
             where=e3.path)
 
     def run4():

@@ -244,7 +244,7 @@ def ramp_segments(u, min_len=20):
 
 
 def step2(t, u, x_m, a, km, J, resolution, band_counts=3, elastic=0.0, rng=None, source="",
-          v=None, Fc=None, sigma2=0.0, vs=None):
+          v=None, Fc=None, sigma2=0.0, vs=None, noisy=False):
     """Fs from breakaway in torque ramps, per ramp and per direction.
 
     A ramp breaks away when the position leaves its rest band
@@ -255,6 +255,11 @@ def step2(t, u, x_m, a, km, J, resolution, band_counts=3, elastic=0.0, rng=None,
     before it breaks away, so that peak is ``g(v_peak) + sigma2 v_peak`` rather than Fs:
     given ``v``, ``Fc`` and ``vs`` (step 3) it is corrected to
     ``Fs = Fc + (F_peak - sigma2 v_peak - Fc) exp((v_peak / vs)^2)``.
+
+    With a ``noisy`` tacho the acceleration estimate is too noisy for a peak (its
+    maximum is biased up), so the ramp's Fs is the torque at the moment the stick
+    left its band, less the ramp's rise during the slide to the band's edge:
+    ``t_b = t_detect - sqrt(2 band / a_slide)``, ``a_slide = (Km u - Fc) / J``.
     """
     rng = rng or np.random.default_rng(0)
     band = band_counts * resolution + elastic
@@ -270,11 +275,19 @@ def step2(t, u, x_m, a, km, J, resolution, band_counts=3, elastic=0.0, rng=None,
             rows.append((t[i0], sign, None, float(np.max(np.abs(F[i0:i1])))))
             continue
         k = i0 + int(moved[0])
+        if noisy and Fc is not None:
+            a_slide = max((sign * km * u[k] - Fc) / J, 1e-12)
+            back = int(round(math.sqrt(2.0 * band / a_slide) / (t[1] - t[0])))
+            fs = float(sign * km * u[max(i0, k - back)])
+            per_dir[sign].append(fs)
+            rows.append((t[i0], sign, fs, float(t[k])))
+            continue
         j = i0 + int(np.argmax(sign * F[i0:k + 1]))
         fs = float(sign * F[j])
         if v is not None and Fc is not None and vs:
             vp = abs(float(v[j]))
-            fs = Fc + (fs - sigma2 * vp - Fc) * math.exp(min((vp / vs) ** 2, 50.0))
+            if vp < 1.5 * vs:  # beyond that the exponential correction is ill-conditioned
+                fs = Fc + (fs - sigma2 * vp - Fc) * math.exp((vp / vs) ** 2)
         per_dir[sign].append(fs)
         rows.append((t[i0], sign, fs, float(t[k])))
     broke = [r for r in rows if r[2] is not None]
@@ -314,7 +327,7 @@ def _rolling_std(x, w):
 
 
 def step3(t, u, v, a, km, J, Fc, Fs, sigma2, Fc_neg=None, Fs_neg=None, rng=None, source="",
-          steady=0.1, bins=40, gamma_range=(1.05, 1000.0)):
+          steady=0.1, bins=40, gamma_range=(1.05, 1000.0), track_error=None, resolution=0.0):
     """vs from steady low-velocity sliding: ``v^2 = vs^2 ln(gamma)`` (thesis eq. 3.9-3.11).
 
     ``gamma = (Fs - Fc) / (F sgn(v) - sigma2 |v| - Fc)``, ``F = Km u - J a``. Only
@@ -324,12 +337,19 @@ def step3(t, u, v, a, km, J, Fc, Fs, sigma2, Fc_neg=None, Fs_neg=None, rng=None,
     not hold. The friction is averaged in logarithmic velocity bins per direction
     before ``ln gamma`` is taken (so noise does not bias the logarithm); bins with
     ``gamma`` in ``gamma_range`` are fitted through the origin, weighted by their size.
+    With a noisy tacho (``track_error`` given: ``x_m - x_ref``), steadiness is judged
+    from the position tracking error instead (its spread over 200 ms within three
+    encoder counts): a stick that tracks the slow reference steadily moves at it.
     """
     rng = rng or np.random.default_rng(0)
     dt = float(t[1] - t[0])
     F = km * u - J * a
-    spread = _rolling_std(v, max(3, int(0.05 / dt)))
-    ok = (np.abs(v) > 0) & (spread < steady * np.abs(v))
+    if track_error is None:
+        spread = _rolling_std(v, max(3, int(0.05 / dt)))
+        ok = (np.abs(v) > 0) & (spread < steady * np.abs(v))
+    else:
+        spread = _rolling_std(track_error, max(3, int(0.2 / dt)))
+        ok = (np.abs(v) > 0) & (spread < max(3.0 * resolution, 1e-7))
     av = np.abs(v)
     if np.count_nonzero(ok) < 100:
         raise ValueError(f"only {int(np.count_nonzero(ok))} samples of steady sliding (need 100)")
@@ -353,8 +373,12 @@ def step3(t, u, v, a, km, J, Fc, Fs, sigma2, Fc_neg=None, Fs_neg=None, rng=None,
                 # the square of the bin's mean speed: noise would inflate mean(v^2)
                 rows.append((math.log(gam), float(np.mean(vv[inb])) ** 2, cnt))
     if len(rows) < 3:
-        raise ValueError(f"only {len(rows)} velocity bins of steady sliding in the Stribeck "
-                         "region (need 3): move slower, or stiffen the loop")
+        why = (f"only {len(rows)} velocity bins of steady sliding in the Stribeck region "
+               "(need 3): the stick does not slide steadily near vs in this log (a noisy "
+               "tacho through the PI makes it jitter; below about 1.6 vs it hunts)")
+        return StepResult(3, "vs from low-velocity motion", "ran", estimates={
+            "vs": Estimate("vs", None, None, "rad/s", f"step 3: {source}", identified=False,
+                           reason=why)})
     lg, y, w = (np.array(c, float) for c in zip(*rows, strict=True))
     theta = float(np.sum(w * lg * y) / np.sum(w * lg * lg))
 

@@ -1,0 +1,39 @@
+"""Identification experiments sized to a rough guess of the plant.
+
+The defaults of the four experiments suit the FCLS (fcls2001); another stick needs
+torques, speeds and a loop gain of its own scale. :func:`design` returns, for each
+experiment, the ``--set`` keys and duration that follow from a guess of J, Fc, Fs,
+vs and sigma2 (a data sheet, or a first identification), and the ``identify`` option
+``v_min`` that goes with them.
+"""
+
+from __future__ import annotations
+
+import math
+
+
+def design(J, Fc, Fs, vs, sigma2, Km=0.16, dt=1e-3):
+    """``{experiment: (sets, duration)}`` and the step-1 ``v_min`` for a plant guess."""
+    v_hi = min(30.0, max(2.0, 100.0 * vs))  # gross sliding: well above the Stribeck region
+    w = 2.0 * math.pi * 2.0
+    dT = v_hi * math.hypot(sigma2, J * w)  # torque above friction for that speed at 2 Hz
+    u_max = min(4.0, (Fs + dT) / Km)
+    u_first = 0.7 * Fs / Km
+    K = J / (Km * dt)  # half the largest velocity gain stable at the sample rate
+    ramps = {"reference.u_first": u_first, "reference.u_step": 0.1 * Fs / Km,
+             "reference.rate": u_first / 0.3, "reference.ramps": 8}
+    ramp_time = sum(0.3 + 2 * (u_first + i * 0.1 * Fs / Km) / (u_first / 0.3)
+                    for i in range(8))
+    out = {
+        "exp_torque": ({"reference.u_start": 0.5 * u_max, "reference.u_max": u_max,
+                        "reference.growth": math.log(2.0) / 10.0, "reference.frequency": 2.0},
+                       20.0),
+        "torque_ramps": (ramps, ramp_time + 0.5),
+        "cosine_position": ({"reference.x_amplitude": 10.0 * vs, "reference.omega": 0.5,
+                             "controller.K": K, "controller.tau_I": 0.02,
+                             "controller.anti_windup": 2.0 * Fs / Km}, 25.0),
+        "presliding": ({"reference.u_amplitude": 0.3 * Fs / Km, "reference.frequency": 0.5},
+                       10.0),
+    }
+    sets = {name: ([f"{k}={v!r}" for k, v in s.items()], d) for name, (s, d) in out.items()}
+    return sets, min(0.5, 20.0 * vs) if v_hi > 0 else 0.5
