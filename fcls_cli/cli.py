@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import sys
 
 import click
@@ -63,10 +62,6 @@ class FclsGroup(click.Group):
                                "(rerun with -vv for the traceback)", 1) from None
 
 
-def _on_sigterm(signum, frame):
-    raise KeyboardInterrupt
-
-
 class Verbosity:
     """-q/-v setting shared by the subcommands."""
 
@@ -97,7 +92,9 @@ def main(ctx, verbose, quiet):
     SI units at the motor shaft everywhere. Shell completion:
     eval "$(_FCLS_COMPLETE=bash_source fcls)"
     """
-    signal.signal(signal.SIGTERM, _on_sigterm)
+    from fcls_cli import interrupt
+
+    interrupt.install()
     ctx.obj = Verbosity(-1 if quiet else verbose)
 
 

@@ -19,6 +19,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from fcls_cli import interrupt
 from fcls_cli.errors import DataError, UsageError
 
 FORMAT = "fcls-log"
@@ -102,7 +103,14 @@ class Log:
 
 
 def utc_now():
-    """Current time as ISO 8601 UTC, to the second."""
+    """Current time as ISO 8601 UTC, to the second (``SOURCE_DATE_EPOCH`` if set).
+
+    With ``SOURCE_DATE_EPOCH`` (the reproducible-builds convention) every timestamp the
+    tool writes is that time, so the same command gives byte-identical files.
+    """
+    epoch = os.environ.get("SOURCE_DATE_EPOCH")
+    if epoch and epoch.strip().isdigit():
+        return _dt.datetime.fromtimestamp(int(epoch), _dt.UTC).isoformat()
     return _dt.datetime.now(_dt.UTC).replace(microsecond=0).isoformat()
 
 
@@ -138,6 +146,7 @@ def atomic_output(path):
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         yield tmp
+        interrupt.check()
         os.replace(tmp, path)
     finally:
         with contextlib.suppress(FileNotFoundError):

@@ -26,7 +26,7 @@ import numba as nb
 import numpy as np
 from numba import types
 
-from fcls_cli import __version__
+from fcls_cli import __version__, interrupt
 from fcls_cli.compensators import COMPENSATORS
 from fcls_cli.compensators.base import (
     COMP_FT,
@@ -325,6 +325,7 @@ def simulate(cfg, reference=None, comp_state=None, load=None, progress=None, chu
         run_loop(done, k1, plant_p, ctrl_p, sens_p, safe_p, refs, np.asarray(ref.u_ff, float),
                  noise, load_fn, load_p, comp.kernel, comp_p, comp_s, comp_tr, out, ls, ev)
         done = int(ev[0])
+        interrupt.check()
         if progress is not None:
             progress(done)
         if ev[1] != 0:

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fcls_cli import interrupt
 from fcls_cli import log as logmod
 from fcls_cli.compensators import COMPENSATORS
 from fcls_cli.config import (
@@ -281,6 +282,7 @@ def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
     outcomes, pending = [], []
     try:
         for v, cfg, target in zip(variants, cfgs, targets, strict=True):
+            interrupt.check()
             result, training = _replay_one(log, ref, v, cfg, saved, train_periods, open_loop,
                                            progress)
             result.attrs["parent"] = parent
@@ -293,6 +295,7 @@ def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
             outcomes.append(ReplayOutcome(v.label, v.name, target, training, result.events,
                                           signals_median_bump(result.signals)))
             del result
+        interrupt.check()
         for tmp, outcome in zip(pending, outcomes, strict=True):
             os.replace(tmp, outcome.path)  # all or nothing under the final names
         pending = []

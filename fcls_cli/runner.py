@@ -38,7 +38,22 @@ def build_config(preset="fcls2001", reference=None, duration=None, sets=(), conf
 def run_simulation(cfg, out, force=False, title="", progress=None):
     """Simulate ``cfg`` and write the log to ``out`` atomically; return the result."""
     logmod.check_output(out, force)
-    result = simulate(cfg, progress=progress, title=title)
+    reference = None
+    if cfg["reference"]["name"] == "log":
+        from fcls_cli.errors import UsageError
+        from fcls_cli.replay import log_reference
+
+        src = cfg["reference"].get("file")
+        if not src:
+            raise UsageError("--reference log needs --set reference.file=LOG")
+        ref = log_reference(logmod.read_log(src))
+        n = int(round(cfg["run"]["duration"] * cfg["run"]["sample_rate_hz"]))
+        if n > len(ref.v_ref):  # the reference ends where its log ends
+            cfg["run"]["duration"] = len(ref.v_ref) / cfg["run"]["sample_rate_hz"]
+            n = len(ref.v_ref)
+        reference = type(ref)(ref.v_ref[:n], ref.x_ref[:n], ref.a_ref[:n], ref.u_ff[:n],
+                              ref.mode, ref.period)
+    result = simulate(cfg, reference=reference, progress=progress, title=title)
     result.to_hdf5(Path(out))
     return result
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import tomli_w
 
+from fcls_cli import interrupt
 from fcls_cli import log as logmod
 from fcls_cli.errors import DataError, UsageError
 from fcls_cli.identify.pipeline import Options, identify, to_toml_doc
@@ -56,6 +57,7 @@ def run_identify(logs, out, report_path=None, experiment=None, assumptions=(), v
             tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
             tmps.append((tmp, path))
             tmp.write_text(text, encoding="utf-8")
+        interrupt.check()
         for tmp, path in tmps:
             os.replace(tmp, path)
         tmps = []

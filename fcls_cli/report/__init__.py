@@ -64,6 +64,9 @@ def make_report(paths, out_html, json_path=None, csv_path=None, baseline="none",
             tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
             tmps.append((tmp, path))
             tmp.write_bytes(blob)
+        from fcls_cli import interrupt
+
+        interrupt.check()
         for tmp, path in tmps:
             os.replace(tmp, path)
         tmps = []

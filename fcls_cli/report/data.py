@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fcls_cli import __version__
+from fcls_cli import __version__, interrupt
 from fcls_cli import log as logmod
 from fcls_cli.compensators import COMPENSATORS
 from fcls_cli.errors import DataError
@@ -307,6 +307,7 @@ def build_report(paths, baseline="none", options=None, title="", command="",
     groups = []  # (key, description, entries)
     inputs = []
     for path in files:
+        interrupt.check()
         entry, key, desc = entry_from_log(path, options)
         inputs.append((str(path), entry.sha256))
         for g in groups:

@@ -14,6 +14,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from fcls_cli import interrupt  # noqa: E402
+
 DPI = 96
 SKIP_TRACES = {"d", "u_net", "z_hat", "F_hat", "periods_learned"}
 
@@ -199,6 +201,7 @@ def draw(report):
     """Fill every scenario's ``figures`` (name -> data URI)."""
     for sc in report.scenarios:
         for name, fn in FIGURES:
+            interrupt.check()
             uri = fn(sc)
             if uri is not None:
                 sc.figures[name] = uri
