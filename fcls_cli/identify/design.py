@@ -15,19 +15,21 @@ import math
 def design(J, Fc, Fs, vs, sigma2, Km=0.16, dt=1e-3):
     """``{experiment: (sets, duration)}`` and the step-1 ``v_min`` for a plant guess."""
     v_hi = min(30.0, max(2.0, 100.0 * vs))  # gross sliding: well above the Stribeck region
-    w = 2.0 * math.pi * 2.0
-    dT = v_hi * math.hypot(sigma2, J * w)  # torque above friction for that speed at 2 Hz
+    # near the mechanical pole sigma2/J inertia and viscous friction weigh alike
+    f = min(2.0, max(0.2, 3.0 * sigma2 / (2.0 * math.pi * J)))
+    w = 2.0 * math.pi * f
+    dT = v_hi * math.hypot(sigma2, J * w)  # torque above friction for that speed
     u_max = min(4.0, (Fs + dT) / Km)
-    u_first = 0.7 * Fs / Km
+    u_first, u_step = 0.8 * Fs / Km, 0.05 * Fs / Km  # peaks 0.8..1.15 Fs: no runaway
     K = J / (Km * dt)  # half the largest velocity gain stable at the sample rate
-    ramps = {"reference.u_first": u_first, "reference.u_step": 0.1 * Fs / Km,
+    ramps = {"reference.u_first": u_first, "reference.u_step": u_step,
              "reference.rate": u_first / 0.3, "reference.ramps": 8}
-    ramp_time = sum(0.3 + 2 * (u_first + i * 0.1 * Fs / Km) / (u_first / 0.3)
-                    for i in range(8))
+    ramp_time = sum(0.3 + 2 * (u_first + i * u_step) / (u_first / 0.3) for i in range(8))
+    exp_time = max(20.0, 8.0 / f)
     out = {
         "exp_torque": ({"reference.u_start": 0.5 * u_max, "reference.u_max": u_max,
-                        "reference.growth": math.log(2.0) / 10.0, "reference.frequency": 2.0},
-                       20.0),
+                        "reference.growth": math.log(2.0) / (exp_time / 2),
+                        "reference.frequency": f}, exp_time),
         "torque_ramps": (ramps, ramp_time + 0.5),
         "cosine_position": ({"reference.x_amplitude": 10.0 * vs, "reference.omega": 0.5,
                              "controller.K": K, "controller.tau_I": 0.02,
