@@ -153,6 +153,33 @@ def atomic_output(path):
             tmp.unlink()
 
 
+def write_files_atomically(files):
+    """Write ``{path: text or bytes}`` all or nothing.
+
+    Each file goes to a temporary name beside its target; only when every one is
+    complete are they renamed into place. On any exception (interruption included)
+    the temporary files are removed and no target is touched.
+    """
+    tmps = []
+    try:
+        for path, content in files.items():
+            path = Path(path)
+            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+            tmps.append((tmp, path))
+            if isinstance(content, bytes):
+                tmp.write_bytes(content)
+            else:
+                tmp.write_text(content, encoding="utf-8")
+        interrupt.check()
+        for tmp, path in tmps:
+            os.replace(tmp, path)
+        tmps = []
+    finally:
+        for tmp, _ in tmps:
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+
+
 def _dataset(group, name, data, units):
     data = np.ascontiguousarray(data, dtype=np.float64)
     opts = dict(_COMPRESS)

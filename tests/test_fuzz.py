@@ -175,28 +175,27 @@ def run_case(command, ops, bases, workdir):
 COMMANDS = ["info", "compensate", "report", "identify"]
 
 
-@pytest.mark.parametrize("command", COMMANDS)
-def test_damaged_logs_fast(command, bases, tmp_path):
-    @settings(max_examples=FAST, deadline=None, database=None, derandomize=True,
+def fuzz(command, examples, bases, workdir):
+    """Run ``examples`` seeded damage cases through ``command``."""
+    @settings(max_examples=examples, deadline=None, database=None, derandomize=True,
               suppress_health_check=list(HealthCheck))
     @given(DAMAGE)
     def check(ops):
-        run_case(command, ops, bases, tmp_path / "w")
+        run_case(command, ops, bases, workdir)
 
     check()
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_damaged_logs_fast(command, bases, tmp_path):
+    fuzz(command, FAST, bases, tmp_path / "w")
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("command", COMMANDS)
 def test_damaged_logs_slow(command, bases, tmp_path):
-    @settings(max_examples=SLOW, deadline=None, database=None, derandomize=True,
-              suppress_health_check=list(HealthCheck))
-    @given(DAMAGE)
-    def check(ops):
-        run_case(command, ops, bases, tmp_path / "w")
-
     TALLY.pop(command, None)
-    check()
+    fuzz(command, SLOW, bases, tmp_path / "w")
     summary = Path(os.environ.get("FCLS_RELIABILITY_JSON", tmp_path / "reliability.json"))
     data = json.loads(summary.read_text()) if summary.exists() else {}
     data[command] = TALLY[command]

@@ -2,13 +2,10 @@
 
 from __future__ import annotations
 
-import contextlib
-import os
 from pathlib import Path
 
 import tomli_w
 
-from fcls_cli import interrupt
 from fcls_cli import log as logmod
 from fcls_cli.errors import DataError, UsageError
 from fcls_cli.identify.pipeline import Options, identify, to_toml_doc
@@ -51,18 +48,5 @@ def run_identify(logs, out, report_path=None, experiment=None, assumptions=(), v
         from fcls_cli.identify.report import render
 
         texts[Path(report_path)] = render(result, doc, logmod.utc_now())
-    tmps = []
-    try:
-        for path, text in texts.items():
-            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-            tmps.append((tmp, path))
-            tmp.write_text(text, encoding="utf-8")
-        interrupt.check()
-        for tmp, path in tmps:
-            os.replace(tmp, path)
-        tmps = []
-    finally:
-        for tmp, _ in tmps:
-            with contextlib.suppress(FileNotFoundError):
-                tmp.unlink()
+    logmod.write_files_atomically(texts)
     return result

@@ -5,15 +5,13 @@
 from __future__ import annotations
 
 import base64
-import contextlib
 import csv
 import io
 import json
-import os
 from pathlib import Path
 
 from fcls_cli.errors import UsageError
-from fcls_cli.log import check_output
+from fcls_cli.log import check_output, write_files_atomically
 from fcls_cli.metrics import MetricOptions
 
 
@@ -54,24 +52,5 @@ def make_report(paths, out_html, json_path=None, csv_path=None, baseline="none",
             for name, uri in sc.figures.items():
                 blobs[figures_dir / f"scenario{sc.index}-{name}.png"] = base64.b64decode(
                     uri.split(",", 1)[1])
-    tmps = []
-    try:
-        for path, text in texts.items():
-            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-            tmps.append((tmp, path))
-            tmp.write_text(text, encoding="utf-8")
-        for path, blob in blobs.items():
-            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-            tmps.append((tmp, path))
-            tmp.write_bytes(blob)
-        from fcls_cli import interrupt
-
-        interrupt.check()
-        for tmp, path in tmps:
-            os.replace(tmp, path)
-        tmps = []
-    finally:
-        for tmp, _ in tmps:
-            with contextlib.suppress(FileNotFoundError):
-                tmp.unlink()
+    write_files_atomically({**texts, **blobs})
     return rep
