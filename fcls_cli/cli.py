@@ -420,7 +420,12 @@ def info(v, log, as_json):
 
 @main.command()
 def keys():
-    """List every configuration section and key, with defaults and units."""
+    """List every configuration section and key, with defaults and units.
+
+    \b
+    Example:
+      fcls keys | grep compensator -A 40
+    """
     from fcls_cli.config import PRESETS, describe_keys
 
     click.echo(describe_keys())

@@ -155,6 +155,8 @@ def run_case(command, ops, bases, workdir):
                        "coulomb", "--train-periods", "0"],
         "report": ["report", str(log), "-o", str(workdir / "r.html")],
         "identify": ["identify", str(log), "-o", str(workdir / "p.toml")],
+        "simulate": ["simulate", "--reference", "log", "--set", f"reference.file={log}",
+                     "--duration", "2", "-o", str(workdir / "s.h5")],
     }[command]
     result = CliRunner().invoke(main, args)
     out = result.output
@@ -172,7 +174,7 @@ def run_case(command, ops, bases, workdir):
     tally["errors" if result.exit_code else "ok"] += 1
 
 
-COMMANDS = ["info", "compensate", "report", "identify"]
+COMMANDS = ["info", "simulate", "compensate", "report", "identify"]
 
 
 def fuzz(command, examples, bases, workdir):
