@@ -63,7 +63,7 @@ thesis: $(STAMP) ## The thesis's comparison in two reports: ideal simulation and
 test: $(STAMP) ## Run the test suite (fast checks; under a few minutes)
 	$(PY) -m pytest -q
 
-test-slow: $(STAMP) ## Run the slow checks too (CI runs these)
+test-slow: $(STAMP) ## Run the slow checks (CI runs them after make test)
 	$(PY) -m pytest -q -m slow
 
 bench: $(STAMP) ## Speed and memory benchmark, as ratios against references run in the same process
