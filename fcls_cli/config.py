@@ -260,8 +260,7 @@ class ConfigBuilder:
                 cfg["controller"][key] = value
         check_plant(cfg["plant"])
         check_controller(cfg["controller"])
-        if cfg["disturbances"]["drift"] != "none" and cfg["disturbances"]["drift"] == "heating" \
-                and cfg["disturbances"]["drift_tau"] <= 0.0:
+        if cfg["disturbances"]["drift"] == "heating" and cfg["disturbances"]["drift_tau"] <= 0.0:
             cfg["disturbances"]["drift_tau"] = cfg["run"]["duration"] / 3.0
         return cfg
 

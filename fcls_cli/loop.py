@@ -20,7 +20,6 @@ with the one-sample actuation delay).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 
 import numba as nb
 import numpy as np
@@ -368,8 +367,6 @@ def tacho_noise(cfg, n):
     rng = np.random.default_rng(cfg["seed"])
     return rng.normal(0.0, std, n)
 
-
-ProgressFn = Callable[[int], None]
 
 
 EST_SIG = types.void(COMP_FT, A1, A1, A2, A2, A1)
