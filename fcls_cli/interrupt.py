@@ -10,6 +10,7 @@ place): an interrupted run always stops, and never leaves an output.
 from __future__ import annotations
 
 import signal
+import sys
 
 _requested = False
 
@@ -27,6 +28,19 @@ def _handler(signum, frame):
 
 
 def install():
-    """Route SIGINT and SIGTERM through the flag (the command line calls this)."""
+    """Route SIGINT and SIGTERM through the flag (the command line calls this).
+
+    Where the KeyboardInterrupt is swallowed (raised inside a finaliser or weakref
+    callback), Python would print "Exception ignored ... Traceback"; the flag
+    carries the interruption, so that report is silenced, and only that one.
+    """
     signal.signal(signal.SIGINT, _handler)
     signal.signal(signal.SIGTERM, _handler)
+    previous = sys.unraisablehook
+
+    def hook(unraisable):
+        if isinstance(unraisable.exc_value, KeyboardInterrupt) and _requested:
+            return
+        previous(unraisable)
+
+    sys.unraisablehook = hook
