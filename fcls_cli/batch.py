@@ -19,7 +19,7 @@ import numpy as np
 from fcls_cli.config import check_plant
 from fcls_cli.errors import UsageError
 from fcls_cli.loop import simulate
-from fcls_cli.metrics import median_bump, run_metrics
+from fcls_cli.metrics import median_bump
 
 
 @dataclass
@@ -35,8 +35,7 @@ class RunSummary:
 
 def summarise_run(cfg, result):
     """Default reducer: reversal bump, errors and events of one run."""
-    s = result.signals
-    rm = run_metrics(s["t"], s["v_ref"], s["v_m"])
+    rm = result.metrics()
     return RunSummary(median_bump(rm), rm.rms_error, rm.high_velocity_rms, result.events,
                       dict(cfg["plant"]))
 

@@ -212,6 +212,13 @@ class SimulationResult(Log):
         """The first divergence or safeguard event, or None."""
         return self.events[0] if self.events else None
 
+    def metrics(self):
+        """Reversal metrics of the run (default options), computed once."""
+        if getattr(self, "_metrics", None) is None:
+            s = self.signals
+            self._metrics = run_metrics(s["t"], s["v_ref"], s["v_m"])
+        return self._metrics
+
 
 def pack_controller(ctrl, dt, mode):
     """Controller vector for the kernel."""
@@ -347,16 +354,19 @@ def simulate(cfg, reference=None, comp_state=None, load=None, progress=None, chu
     if label:
         attrs["label"] = label
     analysis, analysis_units = {}, {}
+    rm = None
     if done > 1:
         rm = run_metrics(signals["t"], signals["v_ref"], signals["v_m"], period=ref.period)
         if rm.per_period:
             analysis["period_t"] = np.array([r["t"] for r in rm.per_period])
             analysis["period_bump"] = np.array([r["bump"] for r in rm.per_period])
             analysis_units = {"period_t": "s", "period_bump": "rad/s"}
-    return SimulationResult(attrs=attrs, signals=signals, units=units, traces=traces,
-                            trace_units=trace_units, state=comp.final_state(comp_s),
-                            events=events, config=cfg, analysis=analysis,
-                            analysis_units=analysis_units)
+    result = SimulationResult(attrs=attrs, signals=signals, units=units, traces=traces,
+                              trace_units=trace_units, state=comp.final_state(comp_s),
+                              events=events, config=cfg, analysis=analysis,
+                              analysis_units=analysis_units)
+    result._metrics = rm  # the summaries do not depend on the period; reuse them
+    return result
 
 
 def tacho_noise(cfg, n):

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fcls_cli.errors import UsageError
 from fcls_cli.schema import Param
 
 
@@ -146,22 +147,24 @@ class FromLog(Reference):
     params = (Param("file", str, "", "", "path of the log whose v_ref is replayed"),)
 
     def build(self, values, t, signals=None):
-        # ``signals`` is the dict of arrays read by the caller (log.py is above this layer).
-        v = np.asarray(signals["v_ref"], dtype=float)
+        """The first ``len(t)`` samples of the log's signals (``x_ref``, ``a_ref`` derived
+        from ``v_ref`` where the log has none).
+
+        ``signals`` is the dict of arrays read by the caller (log.py is above this layer).
+        """
         n = len(t)
-        if len(v) < n:
-            v = np.concatenate([v, np.full(n - len(v), v[-1])])
-        v = v[:n]
+        if signals is None:
+            raise UsageError("reference 'log' needs the log's samples "
+                             "(fcls simulate --reference log --set reference.file=LOG)")
+        if len(signals["v_ref"]) < n:
+            raise UsageError(f"the reference log has {len(signals['v_ref'])} samples, the run "
+                             f"needs {n}")
+        v = np.asarray(signals["v_ref"][:n], dtype=float)
         dt = t[1] - t[0] if n > 1 else 1.0
-        x = signals.get("x_ref")
-        x = integrate(v, dt) if x is None else np.asarray(x, float)[:n]
-        a = signals.get("a_ref")
-        a = np.gradient(v, dt) if a is None else np.asarray(a, float)[:n]
-        if len(x) < n:
-            x = integrate(v, dt)
-        if len(a) < n:
-            a = np.gradient(v, dt)
-        return ReferenceSignals(v, x, a, np.zeros_like(t), "velocity", estimate_period(v, dt))
+        x = integrate(v, dt) if "x_ref" not in signals else np.asarray(signals["x_ref"][:n], float)
+        a = np.gradient(v, dt) if "a_ref" not in signals else np.asarray(signals["a_ref"][:n],
+                                                                         float)
+        return ReferenceSignals(v, x, a, np.zeros_like(v), "velocity", estimate_period(v, dt))
 
 
 class ExpTorque(Reference):

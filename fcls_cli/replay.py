@@ -30,8 +30,8 @@ from fcls_cli.config import (
 )
 from fcls_cli.errors import DataError, UsageError
 from fcls_cli.loop import estimate_open_loop, simulate
-from fcls_cli.metrics import signals_median_bump
-from fcls_cli.references import REFERENCES, ReferenceSignals, estimate_period, integrate
+from fcls_cli.metrics import median_bump
+from fcls_cli.references import REFERENCES, ReferenceSignals, integrate
 from fcls_cli.schema import apply_values
 
 DEFAULT_TRAIN_PERIODS = 150
@@ -128,12 +128,7 @@ def base_config(log, params_file=None, sets=()):
 def log_reference(log):
     """The log's reference samples as ReferenceSignals (x_ref, a_ref derived if absent)."""
     log.require(["v_ref"], "to replay the reference")
-    s = log.signals
-    dt = 1.0 / float(log.attrs["sample_rate_hz"])
-    v = s["v_ref"]
-    x = s["x_ref"] if "x_ref" in s else integrate(v, dt)
-    a = s["a_ref"] if "a_ref" in s else np.gradient(v, dt)
-    return ReferenceSignals(v, x, a, np.zeros_like(v), "velocity", estimate_period(v, dt))
+    return REFERENCES["log"].build({}, log.signals["t"], log.signals)
 
 
 def training_reference(log, ref, periods):
@@ -293,7 +288,7 @@ def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
             pending.append(tmp)
             result.to_hdf5(tmp)
             outcomes.append(ReplayOutcome(v.label, v.name, target, training, result.events,
-                                          signals_median_bump(result.signals)))
+                                          median_bump(result.metrics())))
             del result
         interrupt.check()
         for tmp, outcome in zip(pending, outcomes, strict=True):

@@ -10,8 +10,9 @@ from pathlib import Path
 
 from fcls_cli import log as logmod
 from fcls_cli.config import ConfigBuilder
-from fcls_cli.loop import simulate
-from fcls_cli.metrics import signals_median_bump
+from fcls_cli.loop import sample_times, simulate
+from fcls_cli.metrics import median_bump
+from fcls_cli.references import REFERENCES
 
 
 def build_config(preset="fcls2001", reference=None, duration=None, sets=(), config_file=None,
@@ -41,18 +42,16 @@ def run_simulation(cfg, out, force=False, title="", progress=None):
     reference = None
     if cfg["reference"]["name"] == "log":
         from fcls_cli.errors import UsageError
-        from fcls_cli.replay import log_reference
 
         src = cfg["reference"].get("file")
         if not src:
             raise UsageError("--reference log needs --set reference.file=LOG")
-        ref = log_reference(logmod.read_log(src))
-        n = int(round(cfg["run"]["duration"] * cfg["run"]["sample_rate_hz"]))
-        if n > len(ref.v_ref):  # the reference ends where its log ends
-            cfg["run"]["duration"] = len(ref.v_ref) / cfg["run"]["sample_rate_hz"]
-            n = len(ref.v_ref)
-        reference = type(ref)(ref.v_ref[:n], ref.x_ref[:n], ref.a_ref[:n], ref.u_ff[:n],
-                              ref.mode, ref.period)
+        log = logmod.read_log(src)
+        log.require(["v_ref"], "by --reference log")
+        n_log = log.n
+        if int(round(cfg["run"]["duration"] * cfg["run"]["sample_rate_hz"])) > n_log:
+            cfg["run"]["duration"] = n_log / cfg["run"]["sample_rate_hz"]  # ends with its log
+        reference = REFERENCES["log"].build(cfg["reference"], sample_times(cfg), log.signals)
     result = simulate(cfg, reference=reference, progress=progress, title=title)
     result.to_hdf5(Path(out))
     return result
@@ -60,4 +59,4 @@ def run_simulation(cfg, out, force=False, title="", progress=None):
 
 def quick_metrics(result):
     """Median reversal bump of a result (rad/s), or None if it has no reversal."""
-    return signals_median_bump(result.signals)
+    return median_bump(result.metrics())
