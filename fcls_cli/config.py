@@ -11,13 +11,13 @@ defaults, preset, ``--config`` file, ``--params`` file (``[plant]`` only),
 from __future__ import annotations
 
 import copy
-import json
 import math
 import tomllib
 from pathlib import Path
 
 from fcls_cli.compensators import COMPENSATORS
 from fcls_cli.errors import UsageError
+from fcls_cli.log import decode_config, encode_config
 from fcls_cli.references import REFERENCES
 from fcls_cli.schema import Param, apply_values, by_name, defaults, unknown_key_error
 
@@ -324,27 +324,13 @@ def read_toml(path):
 
 
 def to_json(cfg):
-    """The configuration as canonical JSON (sorted keys; inf written as the string "inf")."""
-    def clean(obj):
-        if isinstance(obj, dict):
-            return {k: clean(v) for k, v in obj.items()}
-        if isinstance(obj, float) and not math.isfinite(obj):
-            return repr(obj)
-        return obj
-
-    return json.dumps(clean(cfg), sort_keys=True)
+    """The configuration as canonical JSON (the log format's encoding, :mod:`fcls_cli.log`)."""
+    return encode_config(cfg)
 
 
 def from_json(text):
     """Parse a configuration written by :func:`to_json`."""
-    def restore(obj):
-        if isinstance(obj, dict):
-            return {k: restore(v) for k, v in obj.items()}
-        if obj in ("inf", "-inf", "nan"):
-            return float(obj)
-        return obj
-
-    return restore(json.loads(text))
+    return decode_config(text)
 
 
 def describe_keys():

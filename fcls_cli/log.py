@@ -102,6 +102,30 @@ class Log:
                 raise DataError(f"{where}: no signal {name!r} (needed {purpose})")
 
 
+def encode_config(cfg):
+    """A configuration as canonical JSON (sorted keys; non-finite floats as "inf" etc.)."""
+    def clean(obj):
+        if isinstance(obj, dict):
+            return {k: clean(v) for k, v in obj.items()}
+        if isinstance(obj, float) and not math.isfinite(obj):
+            return repr(obj)
+        return obj
+
+    return json.dumps(clean(cfg), sort_keys=True)
+
+
+def decode_config(text):
+    """Parse :func:`encode_config` output (``json.JSONDecodeError`` if it is not JSON)."""
+    def restore(obj):
+        if isinstance(obj, dict):
+            return {k: restore(v) for k, v in obj.items()}
+        if obj in ("inf", "-inf", "nan"):
+            return float(obj)
+        return obj
+
+    return restore(json.loads(text))
+
+
 def utc_now():
     """Current time as ISO 8601 UTC, to the second (``SOURCE_DATE_EPOCH`` if set).
 
@@ -360,14 +384,11 @@ def _read(f, path, wanted):
         raise DataError(f"{path}: sample_rate_hz must be a positive number, got {rate!r}")
     attrs["sample_rate_hz"] = rate
     try:
-        config = json.loads(attrs["config"])
+        config = decode_config(attrs["config"])
     except (json.JSONDecodeError, TypeError):
         raise DataError(f"{path}: config attribute is not JSON") from None
     if not isinstance(config, dict):
         raise DataError(f"{path}: config attribute must be a JSON object")
-    from fcls_cli.config import from_json  # config depends on nothing in this module
-
-    config = from_json(attrs["config"])
     if "signals" not in f or not isinstance(f["signals"], h5py.Group):
         raise DataError(f"{path}: group /signals missing")
     sig = f["signals"]
