@@ -126,9 +126,10 @@ def load_experiments(paths, forced=None):
         name = _experiment_of(log, path, forced)
         log.require(NEEDS[name], f"by identification step {EXPERIMENTS.index(name) + 1}")
         res = _resolution(log)
+        v_var = _tacho_var(log)
         s = log.signals
         x, v, a = steps.smooth_states(s["t"], s["x_m"], s["v_m"], max(res * res / 12, 1e-16),
-                                      _tacho_var(log))
+                                      v_var)
         # u[k] is held over [t_k, t_k+1): the torque that matches a(t_k) is the mean of
         # the samples on either side of the instant
         u = s["u"].copy()
@@ -137,7 +138,7 @@ def load_experiments(paths, forced=None):
             raise UsageError(f"{path}: a second {name} log ({out[name].path}); give one per "
                              "experiment")
         out[name] = Experiment(name, str(path), log, x, v, a, u, res,
-                               noisy=_tacho_var(log) > NOISY_TACHO ** 2)
+                               noisy=v_var > NOISY_TACHO ** 2)
         inputs.append((str(path), name, logmod.sha256(path)))
     return out, inputs
 
