@@ -38,4 +38,4 @@ def design(J, Fc, Fs, vs, sigma2, Km=0.16, dt=1e-3):
                        10.0),
     }
     sets = {name: ([f"{k}={v!r}" for k, v in s.items()], d) for name, (s, d) in out.items()}
-    return sets, min(0.5, 20.0 * vs) if v_hi > 0 else 0.5
+    return sets, min(0.5, 60.0 * vs)

@@ -24,6 +24,7 @@ from fcls_cli.schema import by_name
 
 PARAMS = ("J", "Fc", "Fs", "vs", "sigma0", "sigma1", "sigma2", "Km")
 DEFAULT_BAND = 1e-4  # rad: step 2's rest band with an ideal encoder and no sigma0
+SETTLE_EFOLDS = 30.0 # step 1: bristle e-fold distances (Fc/sigma0) to skip after a reversal
 NOISY_TACHO = 5e-3  # rad/s: above this tacho noise, steps 2 and 3 avoid the acceleration
 UNITS = {p.name: p.units for p in PLANT}
 NEEDS = {
@@ -40,7 +41,7 @@ class Options:
 
     v_min: float = 0.5  # step 1: rad/s
     forgetting: float = 1.0  # step 1: EWRLS lambda
-    tau: float = 0.005  # step 1: pre-filter time constant, s
+    tau: float = 0.0  # step 1: pre-filter time constant, s (0: the RTS smoother filters)
     band_counts: int = 3  # step 2: rest band, encoder counts
     min_counts: int = 5  # step 4: presliding span needed, encoder counts
     zeta: float = 1.0  # sigma1 = 2 zeta sqrt(sigma0 J) - sigma2
@@ -227,13 +228,18 @@ def identify(paths, experiment=None, assume=None, options=None):
                                              f"no {name} log"))
 
     e1 = exps.get("exp_torque")
-    if e1:
-        keep(_run(result, 1, "J, Fc, sigma2", lambda: steps.step1(
+    e2, e3, e4 = exps.get("torque_ramps"), exps.get("cosine_position"), exps.get("presliding")
+
+    def run1(settle=0.0):
+        return _run(result, 1, "J, Fc, sigma2", lambda: steps.step1(
             e1.log.signals["t"], e1.u, e1.v, e1.a, km, opt.v_min, opt.forgetting, opt.tau,
-            rng=rng, source=f"{e1.path} (exp_torque)"), where=e1.path))
+            rng=rng, source=f"{e1.path} (exp_torque)", x=e1.x, settle=settle,
+            u_held=e1.log.signals["u"]), where=e1.path)
+
+    if e1:
+        keep(run1())
     else:
         absent("exp_torque", 1)
-    e2, e3, e4 = exps.get("torque_ramps"), exps.get("cosine_position"), exps.get("presliding")
 
     def run2(correct, elastic=0.0):
         return _run(result, 2, "Fs", lambda: steps.step2(
@@ -258,12 +264,17 @@ def identify(paths, experiment=None, assume=None, options=None):
             e4.resolution, val("Fs"), opt.min_counts, rng=rng,
             source=f"{e4.path} (presliding)"), need=("J",), where=e4.path)
 
-    def elastic():
-        """Rest-band allowance for the bristles' own deflection before breakaway."""
+    def bristle_stiffness():
+        """sigma0, or where it is not identifiable the step-4 bound on it (good to a count)."""
         s0 = val("sigma0")
-        if not s0:  # not identifiable: the step-4 span still bounds it, to a count
+        if not s0:
             s4 = next((s for s in result.steps if s.step == 4), None)
             s0 = s4.diagnostics.get("rough_sigma0") if s4 else None
+        return s0
+
+    def elastic():
+        """Rest-band allowance for the bristles' own deflection before breakaway."""
+        s0 = bristle_stiffness()
         peak = float(np.max(np.abs(km * e2.u))) if e2 else 0.0
         if s0:
             return 6.0 * peak / s0  # quasi-static presliding reaches 6 Fs/sigma0 at 0.9975 Fs
@@ -279,6 +290,9 @@ def identify(paths, experiment=None, assume=None, options=None):
         absent("torque_ramps", 2)
     if e4 and "Fs" in result.plant():
         keep(run4())  # again, with the presliding law that needs Fs
+    s0 = bristle_stiffness()
+    if e1 and s0 and val("Fc"):
+        keep(run1(SETTLE_EFOLDS * val("Fc") / s0))  # again, past the bristles' settling
     if e3:
         keep(run3())
     else:

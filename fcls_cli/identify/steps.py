@@ -177,7 +177,7 @@ def block_bootstrap(fn, n, block, rng, reps=BOOTSTRAP):
 
 # ------------------------------------------------------------------ step 1
 def step1(t, u, v, a, km, v_min=0.5, lam=1.0, tau=0.005, per_direction=True, rng=None,
-          source=""):
+          source="", x=None, settle=0.0, u_held=None):
     """J, sigma2, Fc from gross sliding: ``Km u = J a + sigma2 v + Fc sgn(v)``.
 
     Signals low-pass filtered by the same ``H(s)``; only samples with
@@ -185,14 +185,35 @@ def step1(t, u, v, a, km, v_min=0.5, lam=1.0, tau=0.005, per_direction=True, rng
     ``|v| <= v_min`` (the filter's memory of the reversal, where this model does
     not hold); estimated by EWRLS with forgetting factor ``lam``. With
     ``per_direction`` the Coulomb level is fitted per sign of ``v`` as well.
+
+    Given the position ``x`` and a ``settle`` distance (rad), samples are also kept
+    only once the stick has travelled ``settle`` since that slow sample: after a
+    reversal the LuGre bristles relax over distance, ``dz/ds = 1 - sigma0 z / g``
+    (e-fold ``g/sigma0``), and until they have the friction is not yet
+    ``Fc sgn(v) + sigma2 v`` (it biases sigma2 low and Fc high).
+
+    Given ``x`` and the torque as held over each sample (``u_held``), the fit uses
+    the sample-interval form, exact for a held torque and no reversal inside the
+    interval: ``J (v[k+1] - v[k]) / dt + sigma2 (x[k+1] - x[k]) / dt + Fc sgn =
+    Km u[k]``, since ``int v dt = x[k+1] - x[k]``. (An acceleration estimate at the
+    sample instants leads or lags a little, and on a sinusoidal motion that leaks
+    into sigma2, in quadrature: ``J w^2`` times the timing error.)
     """
     rng = rng or np.random.default_rng(0)
     dt = float(t[1] - t[0])
+    if x is not None and u_held is not None:
+        x = np.asarray(x, float)
+        a = np.diff(v) / dt  # mean acceleration over [t_k, t_k+1)
+        v = np.diff(x) / dt  # mean velocity over it
+        u, t, x = np.asarray(u_held, float)[:-1], t[:-1], x[:-1]
     y = lowpass(km * u, tau, dt)
     phi_full = lowpass(np.column_stack([a, v, np.sign(v)]), tau, dt)
     slow = np.abs(v) <= v_min
     last_slow = np.maximum.accumulate(np.where(slow, np.arange(len(v)), -10**9))
     keep = ~slow & (np.arange(len(v)) - last_slow > 5 * tau / dt)
+    if x is not None and settle > 0:
+        x_last = np.asarray(x)[np.maximum(last_slow, 0)]
+        keep &= np.abs(np.asarray(x) - x_last) > settle
     n = int(np.count_nonzero(keep))
     if n < 200:
         raise ValueError(f"only {n} samples with |v| > {v_min:g} rad/s (need 200)")
