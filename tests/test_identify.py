@@ -185,6 +185,15 @@ def test_import_errors(tmp_path):
 
 def random_plant_round_trips(n=20, seed=2026):
     """Identify n plants drawn over the issue's wide ranges; return the count within bounds."""
+    return random_plant_outcomes(n, seed)[0]
+
+
+def random_plant_outcomes(n=20, seed=2026):
+    """(count within all bounds, the draws' per-parameter outcomes) over the wide ranges.
+
+    An outcome is the relative error, or None where the parameter was reported as not
+    identified.
+    """
     import tempfile
     from pathlib import Path
 
@@ -192,8 +201,7 @@ def random_plant_round_trips(n=20, seed=2026):
     from fcls_cli.identify.pipeline import Options
 
     rng = np.random.default_rng(seed)
-    tol = {"J": 0.02, "Fc": 0.02, "sigma2": 0.02, "Fs": 0.03, "vs": 0.10, "sigma0": 0.10}
-    good = 0
+    good, outcomes = 0, []
     for _ in range(n):
         J, Fc = 10 ** rng.uniform(-6, -3), 10 ** rng.uniform(-3, -1)
         Fs, vs, s0 = Fc * rng.uniform(1.05, 2), 10 ** rng.uniform(-3, -1), 10 ** rng.uniform(1, 5)
@@ -201,16 +209,33 @@ def random_plant_round_trips(n=20, seed=2026):
         true = {"J": J, "Fc": Fc, "Fs": Fs, "vs": vs, "sigma0": s0, "sigma2": s2}
         plant = [f"plant.{k}={v!r}" for k, v in true.items()]
         plant.append(f"plant.sigma1={max(2 * math.sqrt(s0 * J) - s2, 0.0)!r}")
-        sets, v_min = design(J, Fc, Fs, vs, s2)
+        sets, v_min = design(J, Fc, Fs, vs, s2, s0)
         d = Path(tempfile.mkdtemp())
         paths = []
         for name, (ss, duration) in sets.items():
             simulate(make_config(f"run.duration={duration}", *plant, *ss,
                                  reference=name)).to_hdf5(d / f"{name}.h5")
             paths.append(d / f"{name}.h5")
-        p = identify(paths, options=Options(v_min=v_min)).plant()
-        good += all(k in p and abs(p[k] / true[k] - 1) <= t for k, t in tol.items())
-    return good
+        r = identify(paths, options=Options(v_min=v_min))
+        p = r.plant()
+        good += all(k in p and abs(p[k] / true[k] - 1) <= t for k, t in RANDOM_TOL.items())
+        outcomes.append({k: (p[k] / true[k] - 1 if k in p else None) for k in RANDOM_TOL})
+        assert all(k in p or k in r.not_identified for k in RANDOM_TOL)
+    return good, outcomes
+
+
+RANDOM_TOL = {"J": 0.02, "Fc": 0.02, "sigma2": 0.02, "Fs": 0.03, "vs": 0.10, "sigma0": 0.10}
+
+
+@pytest.mark.slow
+def test_random_plants_vs_never_silently_wrong():
+    """Over the wide ranges J, Fc, sigma2, sigma0 hold their bounds; vs is right or reported."""
+    _, outcomes = random_plant_outcomes()
+    for o in outcomes:
+        for k in ("J", "Fc", "sigma2", "sigma0"):
+            assert o[k] is not None and abs(o[k]) <= RANDOM_TOL[k], (k, o)
+        assert o["vs"] is None or abs(o["vs"]) <= RANDOM_TOL["vs"], o
+    assert sum(o["vs"] is not None for o in outcomes) >= 10  # measured: 10 of 20
 
 
 @pytest.mark.xfail(strict=True, reason="known gap: over the wide random ranges the bounds do "

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 
 
-def design(J, Fc, Fs, vs, sigma2, Km=0.16, dt=1e-3):
+def design(J, Fc, Fs, vs, sigma2, sigma0=None, Km=0.16, dt=1e-3):
     """``{experiment: (sets, duration)}`` and the step-1 ``v_min`` for a plant guess."""
     v_hi = min(30.0, max(2.0, 100.0 * vs))  # gross sliding: well above the Stribeck region
     # near the mechanical pole sigma2/J inertia and viscous friction weigh alike
@@ -22,9 +22,12 @@ def design(J, Fc, Fs, vs, sigma2, Km=0.16, dt=1e-3):
     u_max = min(4.0, (Fs + dT) / Km)
     u_first, u_step = 0.8 * Fs / Km, 0.05 * Fs / Km  # peaks 0.8..1.15 Fs: no runaway
     K = J / (Km * dt)  # half the largest velocity gain stable at the sample rate
+    # slow bristles (Fs / (sigma0 vs), the creep's time scale) break away below Fs under a
+    # quick ramp; a ramp several times slower than that breaks away near Fs
+    rise = 0.3 if not sigma0 else min(5.0, max(0.3, 3.0 * Fs / (sigma0 * vs)))
     ramps = {"reference.u_first": u_first, "reference.u_step": u_step,
-             "reference.rate": u_first / 0.3, "reference.ramps": 8}
-    ramp_time = sum(0.3 + 2 * (u_first + i * u_step) / (u_first / 0.3) for i in range(8))
+             "reference.rate": u_first / rise, "reference.ramps": 8}
+    ramp_time = sum(0.3 + 2 * (u_first + i * u_step) / (u_first / rise) for i in range(8))
     exp_time = max(20.0, 8.0 / f)
     out = {
         "exp_torque": ({"reference.u_start": 0.5 * u_max, "reference.u_max": u_max,

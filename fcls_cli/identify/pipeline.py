@@ -25,6 +25,7 @@ from fcls_cli.schema import by_name
 PARAMS = ("J", "Fc", "Fs", "vs", "sigma0", "sigma1", "sigma2", "Km")
 DEFAULT_BAND = 1e-4  # rad: step 2's rest band with an ideal encoder and no sigma0
 SETTLE_EFOLDS = 30.0 # step 1: bristle e-fold distances (Fc/sigma0) to skip after a reversal
+II_ITERATIONS, II_TOL = 8, 0.03  # step 3's correction by simulation: iterations, tolerance
 NOISY_TACHO = 5e-3  # rad/s: above this tacho noise, steps 2 and 3 avoid the acceleration
 UNITS = {p.name: p.units for p in PLANT}
 NEEDS = {
@@ -126,22 +127,26 @@ def load_experiments(paths, forced=None):
         log = logmod.read_log(path)
         name = _experiment_of(log, path, forced)
         log.require(NEEDS[name], f"by identification step {EXPERIMENTS.index(name) + 1}")
-        res = _resolution(log)
-        v_var = _tacho_var(log)
-        s = log.signals
-        x, v, a = steps.smooth_states(s["t"], s["x_m"], s["v_m"], max(res * res / 12, 1e-16),
-                                      v_var)
-        # u[k] is held over [t_k, t_k+1): the torque that matches a(t_k) is the mean of
-        # the samples on either side of the instant
-        u = s["u"].copy()
-        u[1:] = 0.5 * (s["u"][1:] + s["u"][:-1])
         if name in out:
             raise UsageError(f"{path}: a second {name} log ({out[name].path}); give one per "
                              "experiment")
-        out[name] = Experiment(name, str(path), log, x, v, a, u, res,
-                               noisy=v_var > NOISY_TACHO ** 2)
+        out[name] = condition(name, path, log)
         inputs.append((str(path), name, logmod.sha256(path)))
     return out, inputs
+
+
+def condition(name, path, log):
+    """One log's conditioned signals: smoothed x, v, a; torque centred on the samples."""
+    res = _resolution(log)
+    v_var = _tacho_var(log)
+    s = log.signals
+    x, v, a = steps.smooth_states(s["t"], s["x_m"], s["v_m"], max(res * res / 12, 1e-16),
+                                  v_var)
+    # u[k] is held over [t_k, t_k+1): the torque that matches a(t_k) is the mean of
+    # the samples on either side of the instant
+    u = s["u"].copy()
+    u[1:] = 0.5 * (s["u"][1:] + s["u"][:-1])
+    return Experiment(name, str(path), log, x, v, a, u, res, noisy=v_var > NOISY_TACHO ** 2)
 
 
 def _km(experiments, assume):
@@ -217,7 +222,8 @@ def identify(paths, experiment=None, assume=None, options=None):
             if est.identified:
                 result.estimates[name] = est
                 result.not_identified.pop(name, None)
-            else:
+            else:  # the latest step decides: an earlier value does not survive it
+                result.estimates.pop(name, None)
                 result.not_identified[name] = est.reason
 
     def val(name):
@@ -241,22 +247,93 @@ def identify(paths, experiment=None, assume=None, options=None):
     else:
         absent("exp_torque", 1)
 
-    def run2(correct, elastic=0.0):
+    def run2(elastic=0.0):
         return _run(result, 2, "Fs", lambda: steps.step2(
             e2.log.signals["t"], e2.u, e2.log.signals["x_m"], e2.a, km, val("J"),
             e2.resolution, opt.band_counts, elastic, rng=rng, source=f"{e2.path} (torque_ramps)",
-            v=e2.v if correct else None, Fc=val("Fc"), sigma2=val("sigma2") or 0.0,
-            vs=val("vs") if correct else None, noisy=e2.noisy), need=("J",), where=e2.path)
+            Fc=val("Fc"), sigma2=val("sigma2") or 0.0, noisy=e2.noisy), need=("J",),
+            where=e2.path)
+
+    def run2_matched(first):
+        """Step 2 again: each ramp's Fs from its breakaway moment, by simulation."""
+        s0 = bristle_stiffness()
+        plant = {k: val(k) for k in ("J", "Fc", "sigma2", "vs") if val(k) is not None}
+        for k in ("Fc_pos", "Fc_neg"):
+            if val(k) is not None:
+                plant[k] = val(k)
+        plant.update(Km=km, sigma0=s0, sigma1=max(
+            2.0 * opt.zeta * math.sqrt(s0 * val("J")) - (val("sigma2") or 0.0), 0.0))
+        def fn():
+            return steps.step2_matched(
+                e2.log.signals["t"], e2.log.signals["u"], e2.log.signals["x_m"], km, plant,
+                first.diagnostics["band"], e2.resolution, first.diagnostics["ramps"], rng=rng,
+                source=f"{e2.path} (torque_ramps)")
+
+        return _run(result, 2, "Fs", fn, need=("J", "Fc", "sigma2", "vs"), where=e2.path)
+
+    def step3_on(ex, rng_):
+        s = ex.log.signals
+        return steps.step3(
+            s["t"], ex.u, ex.v, ex.a, km, val("J"), val("Fc"), val("Fs"), val("sigma2"),
+            val("Fc_neg"), val("Fs_neg"), rng=rng_, source=f"{e3.path} (cosine_position)",
+            track_error=(s["x_m"] - s["x_ref"]) if ex.noisy and "x_ref" in s else None,
+            resolution=ex.resolution)
 
     def run3():
-        return _run(result, 3, "vs", lambda: steps.step3(
-            e3.log.signals["t"], e3.u, e3.v, e3.a, km, val("J"), val("Fc"), val("Fs"),
-            val("sigma2"), val("Fc_neg"), val("Fs_neg"), rng=rng,
-            source=f"{e3.path} (cosine_position)",
-            track_error=(e3.log.signals["x_m"] - e3.log.signals["x_ref"]) if e3.noisy
-            and "x_ref" in e3.log.signals else None, resolution=e3.resolution),
-            need=("J", "Fc", "Fs", "sigma2"),
-            where=e3.path)
+        return _run(result, 3, "vs", lambda: step3_on(e3, rng),
+                    need=("J", "Fc", "Fs", "sigma2"), where=e3.path)
+
+    def run3_indirect(plain):
+        """vs such that step 3 on the simulated experiment gives what it gave on the log.
+
+        Step 3's steady-state relation is biased where the stick hunts (below about
+        1.6 vs under a 1 kHz loop). Simulating the experiment on the identified plant and
+        running step 3 on that gives the method's own answer ``h(vs)``; the estimate is
+        the ``vs`` with ``h(vs) = `` the logged value (indirect inference, multiplicative
+        fixed-point iteration). If no such ``vs`` is found, vs is not identified.
+        """
+        from fcls_cli.loop import simulate
+
+        est = plain.estimates.get("vs") if plain else None
+        if est is None or not est.identified:
+            return plain
+        target = est.value
+        s0 = bristle_stiffness()
+        p = dict(result.plant())
+        p.setdefault("sigma0", s0)
+        p.setdefault("sigma1", max(2.0 * opt.zeta * math.sqrt(s0 * p["J"]) - p["sigma2"], 0.0))
+        vs, history = target, []
+        for _ in range(II_ITERATIONS):
+            p["vs"] = vs
+            cfg = experiment_config(e3, p)
+            if isinstance(cfg, str):  # cannot repeat the experiment: keep the plain value
+                est.source += f"; not checked by simulation ({cfg})"
+                return plain
+            sim = condition("cosine_position", e3.path, simulate(cfg))
+            h = step3_on(sim, np.random.default_rng(opt.seed)).estimates["vs"].value
+            history.append((vs, h))
+            if not h:
+                break
+            ratio = target / h
+            if abs(ratio - 1.0) <= II_TOL:  # h is a little rugged in vs (the stick slips)
+                se = None if est.std is None else est.std * vs / target
+                src = (f"{est.source}; corrected by simulation: step 3 on the identified "
+                       f"plant's own experiment gives {h:.4g} rad/s for vs = {vs:.4g} "
+                       f"(the logged value {target:.4g}), {len(history)} iterations")
+                plain.estimates["vs"] = steps.Estimate("vs", vs, se, "rad/s", src)
+                plain.diagnostics["indirect"] = history
+                return plain
+            vs *= min(3.0, max(1.0 / 3.0, ratio)) ** 0.7  # damped: h grows faster than vs
+        why = (f"step 3 gives {target:.3g} rad/s, but simulating the identified plant's own "
+               f"experiment does not reproduce it for any vs tried ({len(history)}: "
+               + ", ".join(f"{a:.3g} -> {'none' if b is None else f'{b:.3g}'}"
+                           for a, b in history[-3:])
+               + "): under this loop the stick hunts near vs and the steady-state relation "
+               "does not determine vs")
+        plain.estimates["vs"] = steps.Estimate("vs", None, None, "rad/s", est.source,
+                                               identified=False, reason=why)
+        plain.diagnostics["indirect"] = history
+        return plain
 
     def run4():
         return _run(result, 4, "sigma0", lambda: steps.step4(
@@ -284,8 +361,10 @@ def identify(paths, experiment=None, assume=None, options=None):
         keep(run4())  # sigma0 first (plain slope): it sets the breakaway band of step 2
     else:
         absent("presliding", 4)
+    first2 = None
     if e2:
-        keep(run2(False, elastic()))
+        first2 = run2(elastic())
+        keep(first2)
     else:
         absent("torque_ramps", 2)
     if e4 and "Fs" in result.plant():
@@ -297,10 +376,21 @@ def identify(paths, experiment=None, assume=None, options=None):
         keep(run3())
     else:
         absent("cosine_position", 3)
-    if e2 and e3 and "vs" in result.estimates:
-        for _ in range(2):  # the Stribeck correction of the breakaway peak, then vs again
-            keep(run2(True, elastic()))
+    if first2 is not None and e3 and "vs" in result.estimates and bristle_stiffness():
+        for _ in range(2):  # Fs from the breakaway moments by simulation, then vs again
+            keep(run2_matched(first2))
             keep(run3())
+        if "vs" in result.estimates:  # the last step 3 value, checked by simulation
+            checked = run3_indirect(next(s for s in result.steps if s.step == 3))
+            keep(checked)
+            if "vs" in result.estimates and checked.diagnostics.get("indirect"):
+                keep(run2_matched(first2))
+    if first2 is not None and "vs" in result.assumed and bristle_stiffness():
+        keep(run2_matched(first2))
+    fs = result.estimates.get("Fs")
+    if fs is not None and "matched" not in fs.source:
+        fs.source += ("; the peak friction before breakaway, which under a ramp lies below "
+                      "Fs (LuGre creeps); refined by simulation only when vs is known")
     if val("sigma0") is not None and val("J") is not None and "sigma1" not in assume:
         s1 = 2.0 * opt.zeta * math.sqrt(val("sigma0") * val("J")) - (val("sigma2") or 0.0)
         how = "assumed sigma0" if "sigma0" in assume else "identified sigma0"
@@ -337,9 +427,31 @@ def checks(p):
     return out
 
 
+def experiment_config(e, p):
+    """The configuration that repeats experiment ``e`` on plant ``p`` (or why it cannot)."""
+    from fcls_cli.config import check_plant
+
+    cfg = copy.deepcopy(e.log.config or {})
+    if cfg.get("reference", {}).get("name") not in EXPERIMENTS or "plant" not in cfg:
+        return "the log's config does not describe its experiment"
+    base = default_config()
+    for section in ("run", "controller", "reference", "sensors", "disturbances",
+                    "safeguard", "compensator"):
+        base[section].update(cfg.get(section, {}))
+    base["plant"].update({k: float(p[k]) for k in PARAMS})
+    for k in ("Fc_pos", "Fc_neg", "Fs_pos", "Fs_neg"):
+        base["plant"][k] = float(p[k]) if k in p else None
+    base["seed"] = cfg.get("seed", 0)
+    base["run"]["duration"] = e.log.duration
+    try:
+        check_plant(base["plant"])
+    except UsageError as exc:
+        return f"the identified plant is not physical: {exc}"
+    return base
+
+
 def validate(result, exps):
     """Simulate the identified plant on each logged experiment; NRMSE of v against the log."""
-    from fcls_cli.config import check_plant
     from fcls_cli.loop import simulate
 
     p = result.plant()
@@ -348,23 +460,9 @@ def validate(result, exps):
                 for e in exps.values()}
     out = {}
     for e in exps.values():
-        cfg = copy.deepcopy(e.log.config or {})
-        if cfg.get("reference", {}).get("name") not in EXPERIMENTS or "plant" not in cfg:
-            out[e.path] = {"skipped": "the log's config does not describe its experiment"}
-            continue
-        base = default_config()
-        for section in ("run", "controller", "reference", "sensors", "disturbances",
-                        "safeguard", "compensator"):
-            base[section].update(cfg.get(section, {}))
-        base["plant"].update({k: float(p[k]) for k in PARAMS})
-        for k in ("Fc_pos", "Fc_neg", "Fs_pos", "Fs_neg"):
-            base["plant"][k] = float(p[k]) if k in p else None
-        base["seed"] = cfg.get("seed", 0)
-        base["run"]["duration"] = e.log.duration
-        try:
-            check_plant(base["plant"])
-        except UsageError as exc:
-            out[e.path] = {"skipped": f"the identified plant is not physical: {exc}"}
+        base = experiment_config(e, p)
+        if isinstance(base, str):
+            out[e.path] = {"skipped": base}
             continue
         sim = simulate(base)
         n = min(sim.n, e.log.n)

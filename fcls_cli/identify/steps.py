@@ -265,7 +265,7 @@ def ramp_segments(u, min_len=20):
 
 
 def step2(t, u, x_m, a, km, J, resolution, band_counts=3, elastic=0.0, rng=None, source="",
-          v=None, Fc=None, sigma2=0.0, vs=None, noisy=False):
+          Fc=None, sigma2=0.0, noisy=False):
     """Fs from breakaway in torque ramps, per ramp and per direction.
 
     A ramp breaks away when the position leaves its rest band
@@ -273,9 +273,8 @@ def step2(t, u, x_m, a, km, J, resolution, band_counts=3, elastic=0.0, rng=None,
     deflection allowance in rad); its Fs is the peak of the friction estimate
     ``Km u - J a`` up to that moment, which is where sliding starts (with LuGre the
     friction falls from Fs towards Fc as the stick speeds up). A LuGre stick creeps
-    before it breaks away, so that peak is ``g(v_peak) + sigma2 v_peak`` rather than Fs:
-    given ``v``, ``Fc`` and ``vs`` (step 3) it is corrected to
-    ``Fs = Fc + (F_peak - sigma2 v_peak - Fc) exp((v_peak / vs)^2)``.
+    before it breaks away, so that peak lies below Fs: once vs is known (step 3),
+    :func:`step2_matched` refines each ramp's value by simulation.
 
     With a ``noisy`` tacho the acceleration estimate is too noisy for a peak (its
     maximum is biased up), so the ramp's Fs is the torque at the moment the stick
@@ -305,10 +304,6 @@ def step2(t, u, x_m, a, km, J, resolution, band_counts=3, elastic=0.0, rng=None,
             continue
         j = i0 + int(np.argmax(sign * F[i0:k + 1]))
         fs = float(sign * F[j])
-        if v is not None and Fc is not None and vs:
-            vp = abs(float(v[j]))
-            if vp < 1.5 * vs:  # beyond that the exponential correction is ill-conditioned
-                fs = Fc + (fs - sigma2 * vp - Fc) * math.exp((vp / vs) ** 2)
         per_dir[sign].append(fs)
         rows.append((t[i0], sign, fs, float(t[k])))
     broke = [r for r in rows if r[2] is not None]
@@ -317,14 +312,108 @@ def step2(t, u, x_m, a, km, J, resolution, band_counts=3, elastic=0.0, rng=None,
         raise ValueError(f"the experiment never reaches breakaway (largest torque "
                          f"{peak:.4g} N m; raise the ramps' peaks)")
     all_fs = np.array([r[2] for r in broke])
-    est = {}
     src = f"step 2: {source}, {len(broke)} of {len(rows)} ramps broke away"
+    return _fs_estimates(all_fs, per_dir, src, rows, band)
 
+
+def _crossing(x, x0, level):
+    """Fractional sample index where ``|x - x0|`` first exceeds ``level`` (``len(x)``: never)."""
+    d = np.abs(x - x0) - level
+    over = np.flatnonzero(d > 0)
+    if len(over) == 0:
+        return float(len(x))
+    j = int(over[0])
+    return j - d[j] / (d[j] - d[j - 1]) if j > 0 else 0.0
+
+
+def step2_matched(t, u_held, x_m, km, plant, band, resolution, rows, rng=None, source=""):
+    """Fs per ramp by matching the simulated breakaway moment to the measured one.
+
+    Under a ramp a LuGre stick leaves its rest band *before* the friction reaches
+    Fs: the bristles creep, and how much depends on the ramp rate, ``sigma0``,
+    ``sigma1`` and ``vs`` (measured: 17 to 46 % below Fs for slow bristles). So the
+    peak of ``Km u - J a`` is only a lower bound. Here each ramp is simulated open
+    loop from rest (the identified plant, the logged torque held per sample, the
+    exact integrator) and its Fs is the value whose simulated band crossing falls
+    at the measured one (Brent's method on the crossing time, which grows with Fs).
+
+    Parameters
+    ----------
+    u_held : ndarray
+        The torque command as held over each sample, V.
+    plant : dict
+        ``J Fc sigma2 sigma0 sigma1 vs Km`` (per-direction values allowed).
+    band, resolution : float
+        Step 2's rest band and the encoder resolution, rad.
+    rows : list
+        Step 2's ramps ``(t_start, sign, Fs or None, t_detect)``.
+    """
+    from scipy.optimize import brentq
+
+    from fcls_cli.config import default_config
+    from fcls_cli.model import friction
+    from fcls_cli.model.plant import builtin_load, open_loop
+
+    rng = rng or np.random.default_rng(0)
+    dt = float(t[1] - t[0])
+    base = dict(default_config()["plant"])
+    base.update(plant)
+    lp = np.zeros(7)
+    # the measured crossing lies in the sample before detection: compare at half a count
+    level = band - 0.5 * resolution if resolution > 0 else band
+    per_dir = {1.0: [], -1.0: []}
+    out_rows = []
+    for t0, sign, fs_peak, t_detect in rows:
+        if fs_peak is None:
+            out_rows.append((t0, sign, None, t_detect))
+            continue
+        i0 = int(round(t0 / dt))
+        k = int(round(t_detect / dt))
+        a = max(0, i0 - 5)
+        b = min(len(u_held), k + max(k - a, 20))
+        x0 = float(np.median(x_m[max(0, i0 - 50):i0 + 1]))
+        t_meas = (k - a) - 0.5 if resolution > 0 else _crossing(x_m[a:b], x0, band)
+        seg = np.ascontiguousarray(u_held[a:b], dtype=float)
+
+        def lag(log_fs, seg=seg, x0=x0, t_meas=t_meas, sign=sign):
+            pl = dict(base)  # the ramp's direction decides; presliding wobbles both ways
+            pl["Fs"], pl["Fs_pos"], pl["Fs_neg"] = math.exp(log_fs), None, None
+            p = friction.pack(pl)
+            st = np.array([x0, 0.0, 0.0, 0.0])
+            sim = np.zeros((len(seg), 3))
+            open_loop(p, seg, dt, builtin_load, lp, st, sim)
+            return _crossing(sim[:, 0], x0, level) - t_meas
+
+        # Fs >= Fc (below it the model is another one, and may cross at the same moment)
+        fc = base.get("Fc_pos" if sign > 0 else "Fc_neg") or base["Fc"]
+        lo, hi = math.log(max(0.5 * fs_peak, fc * (1.0 + 1e-6))), math.log(2.0 * fs_peak)
+        try:
+            f_lo, f_hi = lag(lo), lag(hi)
+            if f_lo > 0 or f_hi < 0:
+                out_rows.append((t0, sign, None, t_detect))
+                continue
+            fs = math.exp(brentq(lag, lo, hi, xtol=1e-6))
+        except (ValueError, FloatingPointError):
+            out_rows.append((t0, sign, None, t_detect))
+            continue
+        per_dir[sign].append(fs)
+        out_rows.append((t0, sign, fs, t_detect))
+    broke = [r[2] for r in out_rows if r[2] is not None]
+    if not broke:
+        raise ValueError("no ramp's breakaway could be matched by simulation")
+    src = (f"step 2: {source}, {len(broke)} ramps, breakaway moment matched by simulating the "
+           "identified plant")
+    return _fs_estimates(np.array(broke), per_dir, src, out_rows, band)
+
+
+def _fs_estimates(all_fs, per_dir, src, rows, band):
+    """Fs (median of the ramps, SE of the mean), per direction where they differ."""
     def combine(values):
         values = np.asarray(values)
         se = float(np.std(values, ddof=1) / math.sqrt(len(values))) if len(values) > 1 else None
         return float(np.median(values)), se
 
+    est = {}
     fs, se = combine(all_fs)
     est["Fs"] = Estimate("Fs", fs, se, "N m", src)
     if per_dir[1.0] and per_dir[-1.0]:
