@@ -333,7 +333,8 @@ def identify(v, logs, out, report_path, experiment, assumptions, v_min, forgetti
                                 forgetting, zeta, force, command)
     for name, e in result.estimates.items():
         std = f" ± {e.std:.2g}" if e.std is not None else ""
-        v.result(f"{name:<8} = {e.value:.6g}{std} {e.units}")
+        caveat = f" ({e.caveat})" if e.caveat else ""
+        v.result(f"{name:<8} = {e.value:.6g}{std} {e.units}{caveat}")
     for name, value in result.assumed.items():
         v.result(f"{name:<8} = {value:.6g} (assumed)")
     for name, reason in result.not_identified.items():

@@ -27,9 +27,11 @@ def main():
     with tempfile.TemporaryDirectory() as d:
         row("fcls2001 ideal", identify(experiment_logs(Path(d))), TRUE)
     with tempfile.TemporaryDirectory() as d:
-        row("fcls2001 rig-like", identify(experiment_logs(
-            Path(d), "sensors.encoder_resolution=1.32e-5", "sensors.tacho_noise=0.05",
-            seed=7)), TRUE)
+        paths = experiment_logs(Path(d), "sensors.encoder_resolution=1.32e-5",
+                                "sensors.tacho_noise=0.05", seed=7)
+        row("fcls2001 rig-like", identify(paths), TRUE)
+        row("fcls2001 rig-like, --assume vs=true", identify(paths, assume={"vs": TRUE["vs"]}),
+            TRUE)
     paths = sorted(glob.glob("sample_data/ident_*.h5"))
     identify(paths)  # warm
     t0 = time.perf_counter()
@@ -42,7 +44,8 @@ def main():
           f"identified in {reported}")
     for i, o in enumerate(outcomes):
         print(f"  draw {i}: " + ", ".join(
-            f"{k} {'NI' if v is None else f'{100 * v:+.1f} %'}" for k, v in o.items()))
+            f"{k} {'NI' if v is None else f'{100 * v:+.1f} %'}" for k, v in o.items()
+            if k != "caveats") + (f"; caveats: {', '.join(o['caveats'])}" if o["caveats"] else ""))
 
 
 if __name__ == "__main__":

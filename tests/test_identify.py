@@ -102,6 +102,15 @@ def test_rig_like_round_trip(tmp_path):
     assert "sigma0" in r.not_identified  # the thesis's finding on the rig's encoder
     # a tacho noise of 5 vs hides steady sliding near vs: reported, not guessed
     assert "vs" in r.not_identified and "steady sliding" in r.not_identified["vs"]
+    # without vs, Fs is the ramps' peak friction: said to be a lower bound
+    assert "lower bound" in r.estimates["Fs"].caveat
+    out = tmp_path / "p.toml"
+    res = CliRunner().invoke(main, ["identify", *map(str, paths), "-o", str(out)])
+    assert res.exit_code == 0 and "lower bound" in res.output
+    assert "Fs" in tomllib.loads(out.read_text())["caveats"]
+    # given vs, Fs is matched to the breakaway moments by simulation: no caveat
+    r2 = identify(paths, assume={"vs": TRUE["vs"]})
+    assert not r2.estimates["Fs"].caveat and abs(rel(r2, "Fs")) <= 0.02, rel(r2, "Fs")
 
 
 @pytest.mark.xfail(strict=True, reason="known gap: vs from rig-like sensors (tacho noise "
@@ -220,6 +229,7 @@ def random_plant_outcomes(n=20, seed=2026):
         p = r.plant()
         good += all(k in p and abs(p[k] / true[k] - 1) <= t for k, t in RANDOM_TOL.items())
         outcomes.append({k: (p[k] / true[k] - 1 if k in p else None) for k in RANDOM_TOL})
+        outcomes[-1]["caveats"] = sorted(k for k, e in r.estimates.items() if e.caveat)
         assert all(k in p or k in r.not_identified for k in RANDOM_TOL)
     return good, outcomes
 
@@ -228,13 +238,15 @@ RANDOM_TOL = {"J": 0.02, "Fc": 0.02, "sigma2": 0.02, "Fs": 0.03, "vs": 0.10, "si
 
 
 @pytest.mark.slow
-def test_random_plants_vs_never_silently_wrong():
-    """Over the wide ranges J, Fc, sigma2, sigma0 hold their bounds; vs is right or reported."""
+def test_random_plants_failures_are_reported():
+    """Over the wide ranges J, Fc, sigma2, sigma0 hold their bounds; vs and Fs are right or
+    reported (vs as not identified, Fs with its lower-bound caveat)."""
     _, outcomes = random_plant_outcomes()
     for o in outcomes:
         for k in ("J", "Fc", "sigma2", "sigma0"):
             assert o[k] is not None and abs(o[k]) <= RANDOM_TOL[k], (k, o)
         assert o["vs"] is None or abs(o["vs"]) <= RANDOM_TOL["vs"], o
+        assert abs(o["Fs"]) <= RANDOM_TOL["Fs"] or "Fs" in o["caveats"], o  # said, not silent
     assert sum(o["vs"] is not None for o in outcomes) >= 10  # measured: 10 of 20
 
 

@@ -389,8 +389,9 @@ def identify(paths, experiment=None, assume=None, options=None):
         keep(run2_matched(first2))
     fs = result.estimates.get("Fs")
     if fs is not None and "matched" not in fs.source:
-        fs.source += ("; the peak friction before breakaway, which under a ramp lies below "
-                      "Fs (LuGre creeps); refined by simulation only when vs is known")
+        fs.caveat = ("a lower bound: the peak friction before breakaway, which under a ramp "
+                     "lies below Fs (LuGre creeps; measured down to 0.54 Fs); it is refined "
+                     "by simulation only when vs is known (give --assume vs=VALUE)")
     if val("sigma0") is not None and val("J") is not None and "sigma1" not in assume:
         s1 = 2.0 * opt.zeta * math.sqrt(val("sigma0") * val("J")) - (val("sigma2") or 0.0)
         how = "assumed sigma0" if "sigma0" in assume else "identified sigma0"
@@ -489,6 +490,9 @@ def to_toml_doc(result, command=""):
         doc["assumed"] = {k: float(v) for k, v in result.assumed.items()}
     if result.not_identified:
         doc["not_identified"] = dict(result.not_identified)
+    caveats = {k: e.caveat for k, e in result.estimates.items() if e.caveat}
+    if caveats:
+        doc["caveats"] = caveats
     doc["steps"] = {f"step{s.step}": (s.status if not s.message else f"{s.status}: {s.message}")
                     for s in result.steps}
     doc["checks"] = result.checks

@@ -32,6 +32,7 @@ class Estimate:
     source: str
     identified: bool = True
     reason: str = ""
+    caveat: str = ""  # identified, but with a known bias the data could not remove
 
 
 @dataclass
