@@ -18,7 +18,7 @@ from fcls_cli import __version__
 from fcls_cli import log as logmod
 from fcls_cli.config import PLANT, default_config
 from fcls_cli.errors import DataError, UsageError
-from fcls_cli.identify import steps
+from fcls_cli.identify import shooting, steps
 from fcls_cli.references import EXPERIMENTS
 from fcls_cli.schema import by_name
 
@@ -26,6 +26,9 @@ PARAMS = ("J", "Fc", "Fs", "vs", "sigma0", "sigma1", "sigma2", "Km")
 DEFAULT_BAND = 1e-4  # rad: step 2's rest band with an ideal encoder and no sigma0
 SETTLE_EFOLDS = 30.0 # step 1: bristle e-fold distances (Fc/sigma0) to skip after a reversal
 II_ITERATIONS, II_TOL = 8, 0.03  # step 3's correction by simulation: iterations, tolerance
+VS_RANGE = (1e-4, 1.0)  # rad/s: where the multiple-shooting fit looks for vs
+SHOOT_NODES, SHOOT_GRID, SHOOT_RAMPS = 9, 41, 4  # Fs(vs) nodes, vs grid, ramps matched
+SHOOT_CONTRAST = 0.2  # the minimum must lie this far below the typical slip error
 NOISY_TACHO = 5e-3  # rad/s: above this tacho noise, steps 2 and 3 avoid the acceleration
 UNITS = {p.name: p.units for p in PLANT}
 NEEDS = {
@@ -271,6 +274,101 @@ def identify(paths, experiment=None, assume=None, options=None):
 
         return _run(result, 2, "Fs", fn, need=("J", "Fc", "sigma2", "vs"), where=e2.path)
 
+    def fs_matched_at(first, vs, plant):
+        """Fs from the first breaking ramps' moments, for a given vs (None if none match)."""
+        rows = [r for r in first.diagnostics["ramps"] if r[2] is not None][:SHOOT_RAMPS]
+        q = dict(plant)
+        q["vs"] = vs
+        try:
+            return steps.step2_matched(
+                e2.log.signals["t"], e2.log.signals["u"], e2.log.signals["x_m"], km, q,
+                first.diagnostics["band"], e2.resolution, rows).estimates["Fs"].value
+        except ValueError:
+            return None
+
+    def run3_shooting(first):
+        """vs and Fs from the slips of the cosine experiment (:mod:`.shooting`)."""
+        from scipy.interpolate import PchipInterpolator
+        from scipy.optimize import minimize_scalar
+
+        s0 = bristle_stiffness()
+        p = {k: val(k) for k in ("J", "Fc", "sigma2") if val(k) is not None}
+        p.update(Km=km, sigma0=s0, sigma1=max(
+            2.0 * opt.zeta * math.sqrt(s0 * p["J"]) - p["sigma2"], 0.0),
+            Fs=first.estimates["Fs"].value, vs=VS_RANGE[1])
+        cfg = experiment_config(e3, p)
+        if isinstance(cfg, str):
+            raise ValueError(cfg)
+        wins = shooting.SlipWindows(e3, cfg)
+        plant = dict(cfg["plant"])
+        plant.update(Fs_pos=None, Fs_neg=None)
+
+        def at(vs, fs):
+            q = dict(plant)
+            q["vs"], q["Fs"] = vs, fs
+            return q
+
+        nodes = np.geomspace(VS_RANGE[0], VS_RANGE[1], SHOOT_NODES)
+        fs_nodes = [fs_matched_at(first, v, plant) for v in nodes]
+        ok = [i for i, f in enumerate(fs_nodes) if f]
+        if len(ok) < 3:
+            raise ValueError("the ramps' breakaway moments cannot be matched over the vs range")
+        lv = np.log(nodes[ok])
+        fs_of = PchipInterpolator(lv, np.log([fs_nodes[i] for i in ok]))
+        grid = np.geomspace(nodes[ok[0]], nodes[ok[-1]], SHOOT_GRID)
+        cost = np.array([wins.cost(at(v, math.exp(fs_of(math.log(v))))) for v in grid])
+        b = int(np.argmin(cost))
+        lo, hi = math.log(grid[max(b - 1, 0)]), math.log(grid[min(b + 1, len(grid) - 1)])
+        exact = {}
+
+        def c_exact(log_vs):
+            fs = fs_matched_at(first, math.exp(log_vs), plant)
+            exact[log_vs] = fs
+            return wins.cost(at(math.exp(log_vs), fs)) if fs else np.inf
+
+        r = minimize_scalar(c_exact, bounds=(lo, hi), method="bounded",
+                            options={"xatol": 2e-3})
+        vs, fs, c_min = math.exp(r.x), exact.get(r.x), float(r.fun)
+        finite = cost[np.isfinite(cost)]
+        plateau = float(np.median(finite)) if len(finite) else np.inf
+        src = (f"step 3: {e3.path} (cosine_position), {len(wins.windows)} slips from stuck "
+               f"states re-simulated (closed loop, multiple shooting), Fs from the ramps' "
+               f"breakaway moments for each vs; slip error {c_min:.3g} at the minimum, "
+               f"median {plateau:.3g} over vs = {grid[0]:.3g}..{grid[-1]:.3g} rad/s")
+        diag = {"shoot_vs": grid, "shoot_cost": cost}
+        edge = b in (0, len(grid) - 1)
+        if edge or not (fs and np.isfinite(c_min) and c_min < SHOOT_CONTRAST * plateau):
+            why = (f"the slips of the cosine experiment do not single out a vs (error "
+                   f"{c_min:.3g} at best against {plateau:.3g} typical over "
+                   f"{grid[0]:.3g}..{grid[-1]:.3g} rad/s"
+                   + (", the best at the edge of that range)" if edge else ")"))
+            return steps.StepResult(3, "vs from low-velocity motion", "ran", estimates={
+                "vs": steps.Estimate("vs", None, None, "rad/s", src, identified=False,
+                                     reason=why)}, diagnostics=diag), None
+        # uncertainty: the slips resampled, the vertex of a parabola through three points
+        h = 0.05
+        pts = [vs * (1 - h), vs, vs * (1 + h)]
+        per = np.array([wins.errors(at(v, fs_matched_at(first, v, plant) or fs)) for v in pts])
+        x3 = np.log(pts)
+
+        def vertex(idx):
+            c = per[:, idx].mean(axis=1)
+            a2, a1, _ = np.polyfit(x3, c, 2)
+            if a2 <= 0:
+                raise ValueError("no minimum")
+            return math.exp(-a1 / (2 * a2))
+
+        se = steps.block_bootstrap(vertex, len(wins.windows), 1, rng) if np.all(
+            np.isfinite(per)) else None
+        est3 = steps.Estimate("vs", vs, None if se is None else float(se), "rad/s", src)
+        src2 = (f"step 2: {e2.path} (torque_ramps), the first {SHOOT_RAMPS} breaking ramps' "
+                "moments matched by simulation at the step-3 vs")
+        est2 = steps.Estimate("Fs", fs, first.estimates["Fs"].std, "N m", src2)
+        return (steps.StepResult(3, "vs from low-velocity motion", "ran",
+                                 estimates={"vs": est3}, diagnostics=diag),
+                steps.StepResult(2, "Fs from breakaway", "ran", estimates={"Fs": est2},
+                                 diagnostics=first.diagnostics))
+
     def step3_on(ex, rng_):
         s = ex.log.signals
         return steps.step3(
@@ -380,11 +478,22 @@ def identify(paths, experiment=None, assume=None, options=None):
         for _ in range(2):  # Fs from the breakaway moments by simulation, then vs again
             keep(run2_matched(first2))
             keep(run3())
-        if "vs" in result.estimates:  # the last step 3 value, checked by simulation
+    if first2 is not None and e3 and bristle_stiffness() and "vs" not in assume \
+            and all(val(k) is not None for k in ("J", "Fc", "sigma2")):
+        try:
+            shot3, shot2 = run3_shooting(first2)
+        except ValueError as exc:
+            shot3, shot2 = None, str(exc)
+        if shot3 is not None and shot3.estimates["vs"].identified:
+            keep(shot3)
+            keep(shot2)
+        elif "vs" in result.estimates:  # the plain step-3 value, checked by simulation
             checked = run3_indirect(next(s for s in result.steps if s.step == 3))
             keep(checked)
             if "vs" in result.estimates and checked.diagnostics.get("indirect"):
                 keep(run2_matched(first2))
+        elif shot3 is not None:
+            keep(shot3)
     if first2 is not None and "vs" in result.assumed and bristle_stiffness():
         keep(run2_matched(first2))
     fs = result.estimates.get("Fs")

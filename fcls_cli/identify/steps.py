@@ -387,7 +387,7 @@ def step2_matched(t, u_held, x_m, km, plant, band, resolution, rows, rng=None, s
 
         # Fs >= Fc (below it the model is another one, and may cross at the same moment)
         fc = base.get("Fc_pos" if sign > 0 else "Fc_neg") or base["Fc"]
-        lo, hi = math.log(max(0.5 * fs_peak, fc * (1.0 + 1e-6))), math.log(2.0 * fs_peak)
+        lo, hi = math.log(max(0.5 * fs_peak, fc * (1.0 + 1e-6))), math.log(5.0 * fs_peak)
         try:
             f_lo, f_hi = lag(lo), lag(hi)
             if f_lo > 0 or f_hi < 0:
