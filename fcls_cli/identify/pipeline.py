@@ -27,7 +27,8 @@ DEFAULT_BAND = 1e-4  # rad: step 2's rest band with an ideal encoder and no sigm
 SETTLE_EFOLDS = 30.0 # step 1: bristle e-fold distances (Fc/sigma0) to skip after a reversal
 II_ITERATIONS, II_TOL = 8, 0.03  # step 3's correction by simulation: iterations, tolerance
 VS_RANGE = (1e-4, 1.0)  # rad/s: where the multiple-shooting fit looks for vs
-SHOOT_NODES, SHOOT_GRID, SHOOT_RAMPS = 9, 41, 4  # Fs(vs) nodes, vs grid, ramps matched
+SHOOT_NODES, SHOOT_GRID, SHOOT_RAMPS = 9, 41, 2  # Fs(vs) nodes, vs grid, ramps matched
+SHOOT_HORIZON = 30  # samples simulated past each ramp's measured breakaway
 SHOOT_CONTRAST = 0.2  # the minimum must lie this far below the typical slip error
 NOISY_TACHO = 5e-3  # rad/s: above this tacho noise, steps 2 and 3 avoid the acceleration
 UNITS = {p.name: p.units for p in PLANT}
@@ -282,7 +283,8 @@ def identify(paths, experiment=None, assume=None, options=None):
         try:
             return steps.step2_matched(
                 e2.log.signals["t"], e2.log.signals["u"], e2.log.signals["x_m"], km, q,
-                first.diagnostics["band"], e2.resolution, rows).estimates["Fs"].value
+                first.diagnostics["band"], e2.resolution, rows, horizon=SHOOT_HORIZON,
+                xtol=1e-5).estimates["Fs"].value
         except ValueError:
             return None
 

@@ -327,7 +327,8 @@ def _crossing(x, x0, level):
     return j - d[j] / (d[j] - d[j - 1]) if j > 0 else 0.0
 
 
-def step2_matched(t, u_held, x_m, km, plant, band, resolution, rows, rng=None, source=""):
+def step2_matched(t, u_held, x_m, km, plant, band, resolution, rows, rng=None, source="",
+                  horizon=None, xtol=1e-6):
     """Fs per ramp by matching the simulated breakaway moment to the measured one.
 
     Under a ramp a LuGre stick leaves its rest band *before* the friction reaches
@@ -371,7 +372,7 @@ def step2_matched(t, u_held, x_m, km, plant, band, resolution, rows, rng=None, s
         i0 = int(round(t0 / dt))
         k = int(round(t_detect / dt))
         a = max(0, i0 - 5)
-        b = min(len(u_held), k + max(k - a, 20))
+        b = min(len(u_held), k + (max(k - a, 20) if horizon is None else horizon))
         x0 = float(np.median(x_m[max(0, i0 - 50):i0 + 1]))
         t_meas = (k - a) - 0.5 if resolution > 0 else _crossing(x_m[a:b], x0, band)
         seg = np.ascontiguousarray(u_held[a:b], dtype=float)
@@ -393,7 +394,7 @@ def step2_matched(t, u_held, x_m, km, plant, band, resolution, rows, rng=None, s
             if f_lo > 0 or f_hi < 0:
                 out_rows.append((t0, sign, None, t_detect))
                 continue
-            fs = math.exp(brentq(lag, lo, hi, xtol=1e-6))
+            fs = math.exp(brentq(lag, lo, hi, xtol=xtol))
         except (ValueError, FloatingPointError):
             out_rows.append((t0, sign, None, t_detect))
             continue
