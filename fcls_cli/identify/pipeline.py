@@ -29,7 +29,8 @@ II_ITERATIONS, II_TOL = 8, 0.03  # step 3's correction by simulation: iterations
 VS_RANGE = (1e-4, 1.0)  # rad/s: where the multiple-shooting fit looks for vs
 SHOOT_NODES, SHOOT_GRID, SHOOT_RAMPS = 9, 41, 2  # Fs(vs) nodes, vs grid, ramps matched
 SHOOT_HORIZON = 30  # samples simulated past each ramp's measured breakaway
-SHOOT_CONTRAST = 0.2  # the minimum must lie this far below the typical slip error
+SHOOT_STEP, SHOOT_WALK = 1.47, 8  # exact search: step factor in vs, most steps walked
+SHOOT_CONTRAST = 0.25  # the minimum must lie this far below the error at vs x/÷ SHOOT_STEP
 NOISY_TACHO = 5e-3  # rad/s: above this tacho noise, steps 2 and 3 avoid the acceleration
 UNITS = {p.name: p.units for p in PLANT}
 NEEDS = {
@@ -319,31 +320,43 @@ def identify(paths, experiment=None, assume=None, options=None):
         fs_of = PchipInterpolator(lv, np.log([fs_nodes[i] for i in ok]))
         grid = np.geomspace(nodes[ok[0]], nodes[ok[-1]], SHOOT_GRID)
         cost = np.array([wins.cost(at(v, math.exp(fs_of(math.log(v))))) for v in grid])
-        b = int(np.argmin(cost))
-        lo, hi = math.log(grid[max(b - 1, 0)]), math.log(grid[min(b + 1, len(grid) - 1)])
         exact = {}
 
         def c_exact(log_vs):
-            fs = fs_matched_at(first, math.exp(log_vs), plant)
-            exact[log_vs] = fs
-            return wins.cost(at(math.exp(log_vs), fs)) if fs else np.inf
+            key = round(log_vs, 12)
+            if key not in exact:
+                fs = fs_matched_at(first, math.exp(log_vs), plant)
+                exact[key] = (wins.cost(at(math.exp(log_vs), fs)) if fs else np.inf, fs)
+            return exact[key][0]
 
-        r = minimize_scalar(c_exact, bounds=(lo, hi), method="bounded",
+        # the interpolated Fs(vs) only locates the basin: walk to it with the exact Fs
+        step = math.log(SHOOT_STEP)
+        lg_lo, lg_hi = math.log(grid[0]), math.log(grid[-1])
+        g = math.log(grid[int(np.argmin(cost))])
+        for _ in range(SHOOT_WALK):
+            left, mid, right = c_exact(g - step), c_exact(g), c_exact(g + step)
+            if mid <= min(left, right):
+                break
+            g = g - step if left < right else g + step
+            if not lg_lo <= g <= lg_hi:
+                break
+        left, right = c_exact(g - step), c_exact(g + step)
+        r = minimize_scalar(c_exact, bounds=(g - step, g + step), method="bounded",
                             options={"xatol": 2e-3})
-        vs, fs, c_min = math.exp(r.x), exact.get(r.x), float(r.fun)
-        finite = cost[np.isfinite(cost)]
-        plateau = float(np.median(finite)) if len(finite) else np.inf
+        vs, c_min = math.exp(r.x), float(r.fun)
+        fs = exact[round(r.x, 12)][1]
         src = (f"step 3: {e3.path} (cosine_position), {len(wins.windows)} slips from stuck "
                f"states re-simulated (closed loop, multiple shooting), Fs from the ramps' "
                f"breakaway moments for each vs; slip error {c_min:.3g} at the minimum, "
-               f"median {plateau:.3g} over vs = {grid[0]:.3g}..{grid[-1]:.3g} rad/s")
-        diag = {"shoot_vs": grid, "shoot_cost": cost}
-        edge = b in (0, len(grid) - 1)
-        if edge or not (fs and np.isfinite(c_min) and c_min < SHOOT_CONTRAST * plateau):
+               f"{min(left, right):.3g} at vs x/÷ {SHOOT_STEP:g}")
+        diag = {"shoot_vs": grid, "shoot_cost": cost, "shoot_exact": dict(exact)}
+        inside = lg_lo < g < lg_hi
+        sharp = np.isfinite(c_min) and c_min < SHOOT_CONTRAST * min(left, right)
+        if not (fs and inside and sharp):
             why = (f"the slips of the cosine experiment do not single out a vs (error "
-                   f"{c_min:.3g} at best against {plateau:.3g} typical over "
-                   f"{grid[0]:.3g}..{grid[-1]:.3g} rad/s"
-                   + (", the best at the edge of that range)" if edge else ")"))
+                   f"{c_min:.3g} at best, {min(left, right):.3g} at x/÷ {SHOOT_STEP:g}"
+                   + ("" if inside else f", at the edge of {grid[0]:.3g}..{grid[-1]:.3g} "
+                      "rad/s") + ")")
             return steps.StepResult(3, "vs from low-velocity motion", "ran", estimates={
                 "vs": steps.Estimate("vs", None, None, "rad/s", src, identified=False,
                                      reason=why)}, diagnostics=diag), None
@@ -482,10 +495,11 @@ def identify(paths, experiment=None, assume=None, options=None):
             keep(run3())
     if first2 is not None and e3 and bristle_stiffness() and "vs" not in assume \
             and all(val(k) is not None for k in ("J", "Fc", "sigma2")):
+        why_not = ""
         try:
             shot3, shot2 = run3_shooting(first2)
-        except ValueError as exc:
-            shot3, shot2 = None, str(exc)
+        except ValueError as exc:  # cannot run on these logs: the plain step 3 stands
+            shot3, shot2, why_not = None, None, str(exc)
         if shot3 is not None and shot3.estimates["vs"].identified:
             keep(shot3)
             keep(shot2)
@@ -494,8 +508,13 @@ def identify(paths, experiment=None, assume=None, options=None):
             keep(checked)
             if "vs" in result.estimates and checked.diagnostics.get("indirect"):
                 keep(run2_matched(first2))
-        elif shot3 is not None:
+        elif shot3 is not None:  # neither way: both reasons
+            before = result.not_identified.get("vs")
             keep(shot3)
+            if before:
+                result.not_identified["vs"] = f"{before}; and {result.not_identified['vs']}"
+        if why_not and "vs" in result.not_identified:
+            result.not_identified["vs"] += f"; the slips could not be re-simulated: {why_not}"
     if first2 is not None and "vs" in result.assumed and bristle_stiffness():
         keep(run2_matched(first2))
     fs = result.estimates.get("Fs")

@@ -58,7 +58,9 @@ class SlipWindows:
         self.refs = np.ascontiguousarray(np.vstack([ref.v_ref, ref.x_ref, ref.a_ref]), float)
         self.u_ff = np.asarray(ref.u_ff, float)
         # the tacho noise as logged, so the simulated loop reacts to it as the real one did
-        self.noise = np.ascontiguousarray(s["v_m"] - exp.v, float)
+        # (with a clean tacho none: the smoother's own error in a violent slip is no noise)
+        self.noise = np.ascontiguousarray(s["v_m"] - exp.v if exp.noisy
+                                          else np.zeros(n), float)
         self.load_p = L.pack_load(cfg["disturbances"])
         self.out = np.zeros((len(L.SIGNALS), n))
         self.tr = np.zeros((0, n))
