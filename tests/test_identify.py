@@ -251,9 +251,6 @@ def test_random_plants(random_outcomes):
             assert o[k] is not None and abs(o[k]) <= RANDOM_TOL[k], (k, o)
 
 
-@pytest.mark.xfail(strict=True, reason="known gap: draw 9 (sigma0 = 10, the slowest bristles) "
-                                        "is 0.6 % beyond the vs bound and 0.7 % beyond Fs's, "
-                                        "without a caveat (see the README)")
 @pytest.mark.slow
 def test_random_plants_failures_are_reported(random_outcomes):
     """Every value outside its bound is reported: vs as not identified, Fs with a caveat."""
