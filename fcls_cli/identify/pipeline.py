@@ -259,22 +259,31 @@ def identify(paths, experiment=None, assume=None, options=None):
             Fc=val("Fc"), sigma2=val("sigma2") or 0.0, noisy=e2.noisy), need=("J",),
             where=e2.path)
 
+    def damping_sigma1(s0):
+        """``sigma1 = 2 zeta sqrt(sigma0 J) - sigma2``: the damping rule (spec step 4)."""
+        return 2.0 * opt.zeta * math.sqrt(s0 * val("J")) - (val("sigma2") or 0.0)
+
+    def sim_plant(s0):
+        """The identified J, Fc, sigma2 with Km, ``s0`` and its damping-rule sigma1."""
+        p = {k: val(k) for k in ("J", "Fc", "sigma2") if val(k) is not None}
+        p.update(Km=km, sigma0=s0, sigma1=max(damping_sigma1(s0), 0.0))
+        return p
+
+    def match(first, plant, rows, horizon=None, xtol=1e-6):
+        """Step 2 by simulation on ``rows`` of the first pass (:func:`steps.step2_matched`)."""
+        return steps.step2_matched(
+            e2.log.signals["t"], e2.log.signals["u"], e2.log.signals["x_m"], km, plant,
+            first.diagnostics["band"], e2.resolution, rows,
+            source=f"{e2.path} (torque_ramps)", horizon=horizon, xtol=xtol)
+
     def run2_matched(first):
         """Step 2 again: each ramp's Fs from its breakaway moment, by simulation."""
-        s0 = bristle_stiffness()
-        plant = {k: val(k) for k in ("J", "Fc", "sigma2", "vs") if val(k) is not None}
-        for k in ("Fc_pos", "Fc_neg"):
+        plant = sim_plant(bristle_stiffness())
+        for k in ("vs", "Fc_pos", "Fc_neg"):
             if val(k) is not None:
                 plant[k] = val(k)
-        plant.update(Km=km, sigma0=s0, sigma1=max(
-            2.0 * opt.zeta * math.sqrt(s0 * val("J")) - (val("sigma2") or 0.0), 0.0))
-        def fn():
-            return steps.step2_matched(
-                e2.log.signals["t"], e2.log.signals["u"], e2.log.signals["x_m"], km, plant,
-                first.diagnostics["band"], e2.resolution, first.diagnostics["ramps"], rng=rng,
-                source=f"{e2.path} (torque_ramps)")
-
-        return _run(result, 2, "Fs", fn, need=("J", "Fc", "sigma2", "vs"), where=e2.path)
+        return _run(result, 2, "Fs", lambda: match(first, plant, first.diagnostics["ramps"]),
+                    need=("J", "Fc", "sigma2", "vs"), where=e2.path)
 
     def fs_matched_at(first, vs, plant):
         """Fs from the first breaking ramps' moments, for a given vs (None if none match)."""
@@ -282,10 +291,7 @@ def identify(paths, experiment=None, assume=None, options=None):
         q = dict(plant)
         q["vs"] = vs
         try:
-            return steps.step2_matched(
-                e2.log.signals["t"], e2.log.signals["u"], e2.log.signals["x_m"], km, q,
-                first.diagnostics["band"], e2.resolution, rows, horizon=SHOOT_HORIZON,
-                xtol=1e-5).estimates["Fs"].value
+            return match(first, q, rows, SHOOT_HORIZON, 1e-5).estimates["Fs"].value
         except ValueError:
             return None
 
@@ -294,11 +300,8 @@ def identify(paths, experiment=None, assume=None, options=None):
         from scipy.interpolate import PchipInterpolator
         from scipy.optimize import minimize_scalar
 
-        s0 = bristle_stiffness()
-        p = {k: val(k) for k in ("J", "Fc", "sigma2") if val(k) is not None}
-        p.update(Km=km, sigma0=s0, sigma1=max(
-            2.0 * opt.zeta * math.sqrt(s0 * p["J"]) - p["sigma2"], 0.0),
-            Fs=first.estimates["Fs"].value, vs=VS_RANGE[1])
+        p = sim_plant(bristle_stiffness())
+        p.update(Fs=first.estimates["Fs"].value, vs=VS_RANGE[1])
         cfg = experiment_config(e3, p)
         if isinstance(cfg, str):
             raise ValueError(cfg)
@@ -414,7 +417,7 @@ def identify(paths, experiment=None, assume=None, options=None):
         s0 = bristle_stiffness()
         p = dict(result.plant())
         p.setdefault("sigma0", s0)
-        p.setdefault("sigma1", max(2.0 * opt.zeta * math.sqrt(s0 * p["J"]) - p["sigma2"], 0.0))
+        p.setdefault("sigma1", max(damping_sigma1(s0), 0.0))
         vs, history = target, []
         for _ in range(II_ITERATIONS):
             p["vs"] = vs
@@ -517,13 +520,8 @@ def identify(paths, experiment=None, assume=None, options=None):
             result.not_identified["vs"] += f"; the slips could not be re-simulated: {why_not}"
     if first2 is not None and "vs" in result.assumed and bristle_stiffness():
         keep(run2_matched(first2))
-    fs = result.estimates.get("Fs")
-    if fs is not None and "matched" not in fs.source:
-        fs.caveat = ("a lower bound: the peak friction before breakaway, which under a ramp "
-                     "lies below Fs (LuGre creeps; measured down to 0.54 Fs); it is refined "
-                     "by simulation only when vs is known (give --assume vs=VALUE)")
     if val("sigma0") is not None and val("J") is not None and "sigma1" not in assume:
-        s1 = 2.0 * opt.zeta * math.sqrt(val("sigma0") * val("J")) - (val("sigma2") or 0.0)
+        s1 = damping_sigma1(val("sigma0"))
         how = "assumed sigma0" if "sigma0" in assume else "identified sigma0"
         result.estimates["sigma1"] = steps.Estimate(
             "sigma1", s1, None, "N m s/rad",

@@ -19,6 +19,9 @@ from scipy.signal import lfilter
 
 BLOCK_S = 0.5
 BOOTSTRAP = 100
+FS_PEAK_CAVEAT = ("a lower bound: the peak friction before breakaway, which under a ramp lies "
+                  "below Fs (LuGre creeps; measured down to 0.54 Fs); it is refined by "
+                  "simulation only when vs is known (give --assume vs=VALUE)")
 
 
 @dataclass
@@ -213,8 +216,8 @@ def step1(t, u, v, a, km, v_min=0.5, lam=1.0, tau=0.005, per_direction=True, rng
     last_slow = np.maximum.accumulate(np.where(slow, np.arange(len(v)), -10**9))
     keep = ~slow & (np.arange(len(v)) - last_slow > 5 * tau / dt)
     if x is not None and settle > 0:
-        x_last = np.asarray(x)[np.maximum(last_slow, 0)]
-        keep &= np.abs(np.asarray(x) - x_last) > settle
+        x = np.asarray(x, float)
+        keep &= np.abs(x - x[np.maximum(last_slow, 0)]) > settle
     n = int(np.count_nonzero(keep))
     if n < 200:
         raise ValueError(f"only {n} samples with |v| > {v_min:g} rad/s (need 200)")
@@ -314,7 +317,9 @@ def step2(t, u, x_m, a, km, J, resolution, band_counts=3, elastic=0.0, rng=None,
                          f"{peak:.4g} N m; raise the ramps' peaks)")
     all_fs = np.array([r[2] for r in broke])
     src = f"step 2: {source}, {len(broke)} of {len(rows)} ramps broke away"
-    return _fs_estimates(all_fs, per_dir, src, rows, band)
+    out = _fs_estimates(all_fs, per_dir, src, rows, band)
+    out.estimates["Fs"].caveat = FS_PEAK_CAVEAT  # step2_matched's value replaces it
+    return out
 
 
 def _crossing(x, x0, level):
@@ -327,7 +332,7 @@ def _crossing(x, x0, level):
     return j - d[j] / (d[j] - d[j - 1]) if j > 0 else 0.0
 
 
-def step2_matched(t, u_held, x_m, km, plant, band, resolution, rows, rng=None, source="",
+def step2_matched(t, u_held, x_m, km, plant, band, resolution, rows, source="",
                   horizon=None, xtol=1e-6):
     """Fs per ramp by matching the simulated breakaway moment to the measured one.
 
@@ -354,13 +359,12 @@ def step2_matched(t, u_held, x_m, km, plant, band, resolution, rows, rng=None, s
 
     from fcls_cli.config import default_config
     from fcls_cli.model import friction
-    from fcls_cli.model.plant import builtin_load, open_loop
+    from fcls_cli.model.plant import N_LOAD, builtin_load, open_loop
 
-    rng = rng or np.random.default_rng(0)
     dt = float(t[1] - t[0])
     base = dict(default_config()["plant"])
     base.update(plant)
-    lp = np.zeros(7)
+    lp = np.zeros(N_LOAD)  # no load torque
     # the measured crossing lies in the sample before detection: compare at half a count
     level = band - 0.5 * resolution if resolution > 0 else band
     per_dir = {1.0: [], -1.0: []}
