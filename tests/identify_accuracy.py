@@ -4,6 +4,7 @@ Seeded: the fcls2001 experiments with ideal and rig-like sensors (as in
 ``tests/test_identify.py``), the shipped sample data, and the 20 wide random draws.
 """
 
+import argparse
 import glob
 import tempfile
 import time
@@ -11,7 +12,13 @@ from pathlib import Path
 
 from fcls_cli.identify.pipeline import identify
 from fcls_cli.log import read_log
-from tests.test_identify import TRUE, experiment_logs, random_plant_outcomes
+from tests.test_identify import (
+    RIG_GAIN,
+    RIG_SENSORS,
+    TRUE,
+    experiment_logs,
+    random_plant_outcomes,
+)
 
 KEYS = ("J", "Fc", "sigma2", "Fs", "vs", "sigma0")
 
@@ -23,15 +30,51 @@ def row(label, result, true):
     print(f"{label}: " + ", ".join(f"{k} {c}" for k, c in zip(KEYS, cells, strict=True)))
 
 
+def rig_seeds(seeds, gain):
+    """vs on the rig-like logs over noise seeds, ``cosine_position`` at gain ``gain``."""
+    found = []
+    for seed in seeds:
+        with tempfile.TemporaryDirectory() as d:
+            r = identify(experiment_logs(Path(d), *RIG_SENSORS, seed=seed,
+                                         per={"cosine_position": (f"controller.K={gain!r}",)}))
+        p = r.plant()
+        if "vs" in p:
+            found.append(p["vs"] / TRUE["vs"] - 1)
+            print(f"seed {seed}: vs {100 * found[-1]:+.1f} %, Fs "
+                  f"{100 * (p['Fs'] / TRUE['Fs'] - 1):+.2f} %", flush=True)
+        else:
+            print(f"seed {seed}: vs not identified ({r.not_identified['vs']})", flush=True)
+    if found:
+        print(f"K = {gain:g}: vs identified for {len(found)} of {len(seeds)} seeds, "
+              f"{100 * min(found):+.1f} % to {100 * max(found):+.1f} %")
+    else:
+        print(f"K = {gain:g}: vs identified for none of {len(seeds)} seeds")
+
+
 def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rig-seeds", type=int, metavar="N",
+                    help="instead: vs on the rig-like logs for noise seeds 1..N")
+    ap.add_argument("--gain", type=float, default=0.005,
+                    help="cosine_position's PI gain K for --rig-seeds (default 0.005)")
+    args = ap.parse_args()
+    if args.rig_seeds:
+        rig_seeds(range(1, args.rig_seeds + 1), args.gain)
+        return
     with tempfile.TemporaryDirectory() as d:
         row("fcls2001 ideal", identify(experiment_logs(Path(d))), TRUE)
     with tempfile.TemporaryDirectory() as d:
-        paths = experiment_logs(Path(d), "sensors.encoder_resolution=1.32e-5",
-                                "sensors.tacho_noise=0.05", seed=7)
+        paths = experiment_logs(Path(d), *RIG_SENSORS, seed=7)
         row("fcls2001 rig-like", identify(paths), TRUE)
         row("fcls2001 rig-like, --assume vs=true", identify(paths, assume={"vs": TRUE["vs"]}),
             TRUE)
+    with tempfile.TemporaryDirectory() as d:
+        paths = experiment_logs(Path(d), *RIG_SENSORS, seed=7, per=RIG_GAIN)
+        identify(paths)  # warm
+        t0 = time.perf_counter()
+        r = identify(paths)
+        row(f"fcls2001 rig-like, cosine at the rig's K = 0.005 (warm "
+            f"{time.perf_counter() - t0:.2f} s)", r, TRUE)
     paths = sorted(glob.glob("sample_data/ident_*.h5"))
     identify(paths)  # warm
     t0 = time.perf_counter()

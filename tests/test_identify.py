@@ -20,11 +20,19 @@ EXPERIMENTS = {"exp_torque": 20.0, "torque_ramps": 12.0, "cosine_position": 25.0
 TRUE = make_config()["plant"]
 
 
-def experiment_logs(directory, *sets, seed=1):
+RIG_SENSORS = ("sensors.encoder_resolution=1.32e-5", "sensors.tacho_noise=0.05")
+# the rig's own PI gain (thesis App. B) for step 3's experiment: the default K = 0.05 feeds
+# the rig's tacho noise back as torque jitter of 0.8 (Fs - Fc)
+RIG_GAIN = {"cosine_position": ("controller.K=0.005",)}
+
+
+def experiment_logs(directory, *sets, seed=1, per=None):
+    """The four experiments' logs; ``per`` adds ``--set`` items to single experiments."""
     paths = []
     for name, duration in EXPERIMENTS.items():
         path = directory / f"{name}.h5"
-        cfg = make_config(f"run.duration={duration}", *sets, reference=name)
+        cfg = make_config(f"run.duration={duration}", *sets, *(per or {}).get(name, ()),
+                          reference=name)
         cfg["seed"] = seed
         simulate(cfg).to_hdf5(path)
         paths.append(path)
@@ -94,14 +102,15 @@ def test_coarse_encoder_sigma0_not_identifiable(tmp_path):
 
 @pytest.mark.slow
 def test_rig_like_round_trip(tmp_path):
-    paths = experiment_logs(tmp_path, "sensors.encoder_resolution=1.32e-5",
-                            "sensors.tacho_noise=0.05", seed=7)
+    paths = experiment_logs(tmp_path, *RIG_SENSORS, seed=7)
     r = identify(paths)
     for name in ("J", "Fc", "sigma2", "Fs"):
         assert abs(rel(r, name)) <= 0.05, (name, rel(r, name))
     assert "sigma0" in r.not_identified  # the thesis's finding on the rig's encoder
-    # a tacho noise of 5 vs hides steady sliding near vs: reported, not guessed
+    # at the default cosine gain (K = 0.05) the tacho noise of 5 vs, fed back, makes the stick
+    # jitter: neither steady sliding nor clean slips near vs, reported, not guessed
     assert "vs" in r.not_identified and "steady sliding" in r.not_identified["vs"]
+    assert "--set controller.K=0.004" in r.not_identified["vs"]  # what to do about it
     # without vs, Fs is the ramps' peak friction: said to be a lower bound
     assert "lower bound" in r.estimates["Fs"].caveat
     out = tmp_path / "p.toml"
@@ -113,14 +122,49 @@ def test_rig_like_round_trip(tmp_path):
     assert not r2.estimates["Fs"].caveat and abs(rel(r2, "Fs")) <= 0.02, rel(r2, "Fs")
 
 
-@pytest.mark.xfail(strict=True, reason="known gap: vs from rig-like sensors (tacho noise "
-                                        "0.05 rad/s = 5 vs) is not identified (see the README)")
 @pytest.mark.slow
 def test_rig_like_vs(tmp_path):
-    paths = experiment_logs(tmp_path, "sensors.encoder_resolution=1.32e-5",
-                            "sensors.tacho_noise=0.05", seed=7)
+    """With the rig's own gain in the cosine experiment the stick slips cleanly: vs from
+    the slips (encoder position error), Fs matched to the breakaways."""
+    paths = experiment_logs(tmp_path, *RIG_SENSORS, seed=7, per=RIG_GAIN)
     r = identify(paths)
-    assert "vs" in r.plant() and abs(rel(r, "vs")) <= 0.20
+    for name, tol in (("J", 0.05), ("Fc", 0.05), ("sigma2", 0.05), ("Fs", 0.05),
+                      ("vs", 0.20)):
+        assert name in r.plant() and abs(rel(r, name)) <= tol, (name, r.not_identified)
+    assert not r.estimates["Fs"].caveat
+    assert "encoder position error" in r.estimates["vs"].source
+
+
+@pytest.mark.slow
+def test_rig_like_vs_over_seeds(tmp_path):
+    """Other noise seeds: vs within 20 % wherever it is identified, and reported otherwise
+    (measured on seeds 1 to 15: 13 identified, all within 12 %; seed 2 is reported)."""
+    identified = 0
+    for seed in (1, 2, 3, 4):
+        (tmp_path / str(seed)).mkdir()
+        paths = experiment_logs(tmp_path / str(seed), *RIG_SENSORS, seed=seed, per=RIG_GAIN)
+        r = identify(paths)
+        if "vs" in r.plant():
+            identified += 1
+            assert abs(rel(r, "vs")) <= 0.20, (seed, rel(r, "vs"))
+        else:
+            assert "do not single out a vs" in r.not_identified["vs"], r.not_identified
+            assert "lower bound" in r.estimates["Fs"].caveat
+    assert identified >= 3
+
+
+def test_design_lowers_the_gain_for_a_noisy_tacho():
+    from fcls_cli.identify.design import design
+
+    args = [TRUE[k] for k in ("J", "Fc", "Fs", "vs", "sigma2", "sigma0")]
+
+    def gain(**kw):
+        sets, _ = design(*args, **kw)
+        return float(next(s for s in sets["cosine_position"][0]
+                          if s.startswith("controller.K=")).split("=")[1])
+
+    assert gain() == pytest.approx(TRUE["J"] / (TRUE["Km"] * 1e-3))  # a clean tacho
+    assert gain(tacho_noise=0.05) == pytest.approx(0.005, rel=0.05)  # the rig's own gain
 
 
 def test_smoother_matches_filterpy():

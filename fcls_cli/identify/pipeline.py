@@ -19,6 +19,7 @@ from fcls_cli import log as logmod
 from fcls_cli.config import PLANT, default_config
 from fcls_cli.errors import DataError, UsageError
 from fcls_cli.identify import shooting, steps
+from fcls_cli.identify.design import NOISE_TORQUE_FRACTION, noisy_tacho_gain
 from fcls_cli.references import EXPERIMENTS
 from fcls_cli.schema import by_name
 
@@ -349,7 +350,10 @@ def identify(paths, experiment=None, assume=None, options=None):
         vs, c_min = math.exp(r.x), float(r.fun)
         fs = exact[round(r.x, 12)][1]
         src = (f"step 3: {e3.path} (cosine_position), {len(wins.windows)} slips from stuck "
-               f"states re-simulated (closed loop, multiple shooting), Fs from the ramps' "
+               f"states re-simulated (closed loop, multiple shooting, "
+               + ("encoder position error, best "
+                  f"{shooting.KEEP_FRACTION:.0%} of the slips" if wins.by_position else
+                  "velocity error") + "), Fs from the ramps' "
                f"breakaway moments for each vs; slip error {c_min:.3g} at the minimum, "
                f"{min(left, right):.3g} at vs x/÷ {SHOOT_STEP:g}")
         diag = {"shoot_vs": grid, "shoot_cost": cost, "shoot_exact": dict(exact)}
@@ -370,7 +374,7 @@ def identify(paths, experiment=None, assume=None, options=None):
         x3 = np.log(pts)
 
         def vertex(idx):
-            c = per[:, idx].mean(axis=1)
+            c = [wins.aggregate(row) for row in per[:, idx]]
             a2, a1, _ = np.polyfit(x3, c, 2)
             if a2 <= 0:
                 raise ValueError("no minimum")
@@ -518,6 +522,8 @@ def identify(paths, experiment=None, assume=None, options=None):
                 result.not_identified["vs"] = f"{before}; and {result.not_identified['vs']}"
         if why_not and "vs" in result.not_identified:
             result.not_identified["vs"] += f"; the slips could not be re-simulated: {why_not}"
+        if "vs" in result.not_identified and e3.noisy:
+            result.not_identified["vs"] += gain_hint(e3, val("Fc"), val("Fs"), km)
     if first2 is not None and "vs" in result.assumed and bristle_stiffness():
         keep(run2_matched(first2))
     if val("sigma0") is not None and val("J") is not None and "sigma1" not in assume:
@@ -554,6 +560,19 @@ def checks(p):
     if "vs" in p:
         out["vs_positive"] = bool(p["vs"] > 0)
     return out
+
+
+def gain_hint(e, Fc, Fs, km):
+    """What to change in a noisy-tacho ``cosine_position`` run whose gain is too high."""
+    K = ((e.log.config or {}).get("controller") or {}).get("K")
+    if not (isinstance(K, int | float) and Fs and Fc and Fs > Fc):
+        return ""
+    k_max = noisy_tacho_gain(Fc, Fs, km, math.sqrt(_tacho_var(e.log)))
+    if K <= k_max:
+        return ""
+    return (f"; the log's gain K = {K:g} feeds the tacho noise back as torque jitter of "
+            f"{K / k_max * NOISE_TORQUE_FRACTION:.2g} (Fs - Fc): repeat {e.name} with "
+            f"--set controller.K={k_max:.2g} or less")
 
 
 def experiment_config(e, p):

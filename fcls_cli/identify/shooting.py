@@ -7,9 +7,12 @@ sample (position, velocity, the bristle deflection ``z = Km u / sigma0`` that ho
 the torque at rest, and the PI integrator ``I = u_fb - K e`` that the log implies), the
 closed loop is simulated over the slip, with the logged reference and the logged tacho
 noise (``v_m - v_hat``, the smoother's estimate) fed back as it was, and compared with
-the logged velocity. The slips' mean squared error ``C`` is sharp in (Fs, vs) but lies
-along a narrow valley; the ramps' breakaway moments give ``Fs(vs)`` (step 2, by
-simulation), and ``C(vs) = C(Fs(vs), vs)`` has its minimum at vs.
+the logged velocity (with a noisy tacho: with the logged encoder position, the clean
+sensor, and averaged over the best-fitting KEEP_FRACTION of the slips: with the noise
+fed back, a few slips take the other branch, re-sticking a sample sooner or later than
+the log did, and their error no parameter removes). The slips' error ``C`` is sharp
+in (Fs, vs) but lies along a narrow valley; the ramps' breakaway moments give
+``Fs(vs)`` (step 2, by simulation), and ``C(vs) = C(Fs(vs), vs)`` has its minimum at vs.
 """
 
 from __future__ import annotations
@@ -24,6 +27,8 @@ from fcls_cli.model.plant import builtin_load
 STUCK_FRACTION = 0.02  # stuck: |v| below this fraction of the reference's peak speed
 STUCK_SAMPLES = 3  # ... for this many samples
 MAX_SLIP_S = 0.2  # a slip window ends at the next stuck run or after this long
+# noisy tacho: the error is the mean over this fraction of the slips, the best-fitting ones
+KEEP_FRACTION = 0.8
 
 
 class SlipWindows:
@@ -84,15 +89,27 @@ class SlipWindows:
         if len(wins) < 3:
             raise ValueError(f"only {len(wins)} slips from a stuck state (need 3)")
         self.windows = wins
-        self.scale = float(np.mean(np.concatenate([s["v_m"][a:b] for a, b in wins]) ** 2))
+        # a noisy tacho's own noise dominates a velocity error: compare the encoder position
+        self.by_position = bool(exp.noisy)
+        if self.by_position:  # normalised by the slips' mean square travel
+            self.scale = float(np.mean(np.concatenate(
+                [s["x_m"][a:b] - s["x_m"][a] for a, b in wins]) ** 2))
+        else:
+            self.scale = float(np.mean(np.concatenate([s["v_m"][a:b] for a, b in wins]) ** 2))
 
     def errors(self, plant):
-        """Mean squared velocity error per slip, relative to the slips' mean square speed."""
+        """Mean squared error per slip, relative to the slips' mean square.
+
+        The error is in velocity (``v_m``), or with a noisy tacho in encoder position
+        (``x_m``, relative to the slips' mean square travel).
+        """
         p = friction.pack(plant)
         s = self.signals
         km, s0 = plant["Km"], plant["sigma0"]
         ev = np.zeros(3)
         out = np.empty(len(self.windows))
+        sig = L.S_XM if self.by_position else L.S_VM
+        logged = s["x_m"] if self.by_position else s["v_m"]
         for i, (k0, k1) in enumerate(self.windows):
             ls = np.zeros(L.N_LOOPSTATE)
             ls[L.L_X], ls[L.L_V] = s["x_m"][k0], s["v_m"][k0] - self.noise[k0]
@@ -103,12 +120,21 @@ class SlipWindows:
                        self.noise, builtin_load, self.load_p, self.comp.kernel, self.comp_p,
                        self.comp_s, self.tr, self.out, ls, ev)
             done = int(ev[0])
-            err = self.out[L.S_VM, k0:done] - s["v_m"][k0:done]
+            err = self.out[sig, k0:done] - logged[k0:done]
             out[i] = float(np.mean(err * err)) if done > k0 else np.inf
             if done < k1:  # diverged or tripped: as bad as can be
                 out[i] = np.inf
         return out / max(self.scale, 1e-30)
 
+    def aggregate(self, errors):
+        """The slips' error from their :meth:`errors`: the mean, or with a noisy tacho
+        the mean of the best KEEP_FRACTION of them (inf if any slip diverged)."""
+        e = np.asarray(errors, float)
+        if not self.by_position or not np.all(np.isfinite(e)):
+            return float(np.mean(e))
+        keep = max(1, int(round(KEEP_FRACTION * len(e))))
+        return float(np.mean(np.sort(e)[:keep]))
+
     def cost(self, plant):
-        """Mean over the slips of :meth:`errors` (inf if any slip diverged)."""
-        return float(np.mean(self.errors(plant)))
+        """The slips' error at ``plant`` (:meth:`aggregate` of :meth:`errors`)."""
+        return self.aggregate(self.errors(plant))
