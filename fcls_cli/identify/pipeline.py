@@ -370,7 +370,8 @@ def identify(paths, experiment=None, assume=None, options=None):
         # uncertainty: the slips resampled, the vertex of a parabola through three points
         h = 0.05
         pts = [vs * (1 - h), vs, vs * (1 + h)]
-        per = np.array([wins.errors(at(v, fs_matched_at(first, v, plant) or fs)) for v in pts])
+        fs_pts = [fs_matched_at(first, v, plant) or fs for v in pts]
+        per = np.array([wins.errors(at(v, f)) for v, f in zip(pts, fs_pts, strict=True)])
         x3 = np.log(pts)
 
         def vertex(idx):
@@ -385,7 +386,11 @@ def identify(paths, experiment=None, assume=None, options=None):
         est3 = steps.Estimate("vs", vs, None if se is None else float(se), "rad/s", src)
         src2 = (f"step 2: {e2.path} (torque_ramps), the first {SHOOT_RAMPS} breaking ramps' "
                 "moments matched by simulation at the step-3 vs")
-        est2 = steps.Estimate("Fs", fs, first.estimates["Fs"].std, "N m", src2)
+        # Fs's own spread over the ramps, and vs's carried through Fs(vs) (slope at vs)
+        fs_se = first.estimates["Fs"].std or 0.0
+        if se is not None:
+            fs_se = math.hypot(fs_se, (fs_pts[2] - fs_pts[0]) / (pts[2] - pts[0]) * float(se))
+        est2 = steps.Estimate("Fs", fs, fs_se, "N m", src2)
         return (steps.StepResult(3, "vs from low-velocity motion", "ran",
                                  estimates={"vs": est3}, diagnostics=diag),
                 steps.StepResult(2, "Fs from breakaway", "ran", estimates={"Fs": est2},
