@@ -30,6 +30,14 @@ def row(label, result, true):
     print(f"{label}: " + ", ".join(f"{k} {c}" for k, c in zip(KEYS, cells, strict=True)))
 
 
+def warm_identify(paths):
+    """(result, seconds) of identifying ``paths`` once the kernels are compiled."""
+    identify(paths)  # warm
+    t0 = time.perf_counter()
+    r = identify(paths)
+    return r, time.perf_counter() - t0
+
+
 def rig_seeds(seeds, gain):
     """vs on the rig-like logs over noise seeds, ``cosine_position`` at gain ``gain``."""
     found = []
@@ -69,18 +77,11 @@ def main():
         row("fcls2001 rig-like, --assume vs=true", identify(paths, assume={"vs": TRUE["vs"]}),
             TRUE)
     with tempfile.TemporaryDirectory() as d:
-        paths = experiment_logs(Path(d), *RIG_SENSORS, seed=7, per=RIG_GAIN)
-        identify(paths)  # warm
-        t0 = time.perf_counter()
-        r = identify(paths)
-        row(f"fcls2001 rig-like, cosine at the rig's K = 0.005 (warm "
-            f"{time.perf_counter() - t0:.2f} s)", r, TRUE)
+        r, secs = warm_identify(experiment_logs(Path(d), *RIG_SENSORS, seed=7, per=RIG_GAIN))
+        row(f"fcls2001 rig-like, cosine at the rig's K = 0.005 (warm {secs:.2f} s)", r, TRUE)
     paths = sorted(glob.glob("sample_data/ident_*.h5"))
-    identify(paths)  # warm
-    t0 = time.perf_counter()
-    r = identify(paths)
-    row(f"sample data (warm {time.perf_counter() - t0:.2f} s)", r,
-        read_log(paths[0]).config["plant"])
+    r, secs = warm_identify(paths)
+    row(f"sample data (warm {secs:.2f} s)", r, read_log(paths[0]).config["plant"])
     good, outcomes = random_plant_outcomes()
     reported = sum(o["vs"] is None for o in outcomes)
     print(f"random draws: {good} of {len(outcomes)} within every bound; vs reported as not "

@@ -370,7 +370,8 @@ def identify(paths, experiment=None, assume=None, options=None):
         # uncertainty: the slips resampled, the vertex of a parabola through three points
         h = 0.05
         pts = [vs * (1 - h), vs, vs * (1 + h)]
-        fs_pts = [fs_matched_at(first, v, plant) or fs for v in pts]
+        fs_pts = [fs_matched_at(first, pts[0], plant) or fs, fs,  # fs: the match at vs
+                  fs_matched_at(first, pts[2], plant) or fs]
         per = np.array([wins.errors(at(v, f)) for v, f in zip(pts, fs_pts, strict=True)])
         x3 = np.log(pts)
 
