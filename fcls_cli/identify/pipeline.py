@@ -18,8 +18,10 @@ from fcls_cli import __version__
 from fcls_cli import log as logmod
 from fcls_cli.config import PLANT, default_config
 from fcls_cli.errors import DataError, UsageError
-from fcls_cli.identify import shooting, steps
+from fcls_cli.identify import openloop, pool, shooting, steps
+from fcls_cli.identify import sensors as sensmod
 from fcls_cli.identify.design import NOISE_TORQUE_FRACTION, noisy_tacho_gain
+from fcls_cli.identify.recognise import recognise
 from fcls_cli.references import EXPERIMENTS
 from fcls_cli.schema import by_name
 
@@ -57,10 +59,10 @@ class Options:
 
 @dataclass
 class Experiment:
-    """One log with its conditioned signals."""
+    """One run of one experiment with its conditioned signals."""
 
     name: str
-    path: str
+    path: str  # the log, with " run N" for one of several runs in it
     log: object
     x: np.ndarray
     v: np.ndarray
@@ -68,6 +70,8 @@ class Experiment:
     u: np.ndarray  # torque command centred on the sample instant, V
     resolution: float
     noisy: bool = False  # the tacho's noise hides accelerations
+    sensors: object = None  # sensors.Sensors
+    how: str = ""  # how the experiment was told: "given", "config" or why it was recognised
 
 
 @dataclass
@@ -79,8 +83,11 @@ class IdentifyResult:
     not_identified: dict = field(default_factory=dict)  # name -> reason
     steps: list = field(default_factory=list)  # StepResult (and failed/skipped ones)
     checks: dict = field(default_factory=dict)
-    fit: dict = field(default_factory=dict)  # path -> {"nrmse_v": ...}
+    fit: dict = field(default_factory=dict)  # run -> {"nrmse_v": ...}
     inputs: list = field(default_factory=list)  # (path, experiment, sha256)
+    notes: list = field(default_factory=list)  # what was recognised or inferred
+    warnings: list = field(default_factory=list)  # failed checks, outlier runs
+    holdout: dict = field(default_factory=dict)  # name -> held-out-run check text
     version: str = __version__
 
     def plant(self):
@@ -90,79 +97,101 @@ class IdentifyResult:
         return out
 
 
-def _experiment_of(log, path, forced):
-    if forced:
-        return forced
-    name = (log.config or {}).get("reference", {}).get("name")
-    if name in EXPERIMENTS:
-        return name
-    raise DataError(f"{path}: the log's config does not say which experiment it is; "
-                    f"give --experiment ({', '.join(EXPERIMENTS)})")
+def _experiment_labels(paths, forced):
+    """The ``--experiment`` of each log: none, one for all, or one per log in order."""
+    if not forced:
+        return [None] * len(paths)
+    forced = [forced] if isinstance(forced, str) else list(forced)
+    for name in forced:
+        if name not in EXPERIMENTS:
+            raise UsageError(f"--experiment {name!r}: choose one of {', '.join(EXPERIMENTS)}")
+    if len(forced) == 1:
+        return forced * len(paths)
+    if len(forced) != len(paths):
+        raise UsageError(f"--experiment is given {len(forced)} times for {len(paths)} logs: give "
+                         "it once (for every log) or once per log, in the logs' order")
+    return forced
 
 
-def _resolution(log):
-    cfg = (log.config or {}).get("sensors", {})
-    res = cfg.get("encoder_resolution")
-    if isinstance(res, int | float) and res > 0:
-        return float(res)
-    if res == 0.0 and log.attrs.get("source") == "simulation":
-        return 0.0
-    x = np.unique(log.signals["x_m"])
-    if len(x) < 0.5 * len(log.signals["x_m"]) and len(x) > 1:
-        return float(np.min(np.diff(x)))  # quantised: the smallest step
-    return 0.0
-
-
-def _tacho_var(log):
-    noise = (log.config or {}).get("sensors", {}).get("tacho_noise")
-    if isinstance(noise, int | float):
-        return max(float(noise) ** 2, 1e-10)
-    dv = np.diff(log.signals["v_m"])
-    return max(float(np.median(np.abs(dv - np.median(dv)))) ** 2, 1e-10)
+def _runs_of(log):
+    """The runs a log holds (several when import joined several files)."""
+    split = getattr(log, "split_runs", None)
+    return split() if split is not None else [log]
 
 
 def load_experiments(paths, forced=None):
-    """Read and condition every log (smoothed x, v, a; torque centred on the samples)."""
-    if forced and forced not in EXPERIMENTS:
-        raise UsageError(f"--experiment {forced!r}: choose one of {', '.join(EXPERIMENTS)}")
-    if forced and len(paths) > 1:
-        raise UsageError("--experiment applies to one log at a time")
-    out = {}
-    inputs = []
-    for path in paths:
+    """Read every log, split it into runs, tell each run's experiment, condition it.
+
+    Returns ``({experiment: [Experiment, ...]}, inputs, notes)``; ``notes`` say which
+    experiments were recognised from the signals and which sensors were inferred.
+    """
+    labels = _experiment_labels(paths, forced)
+    out, inputs, notes = {}, [], []
+    for path, given in zip(paths, labels, strict=True):
         log = logmod.read_log(path)
-        name = _experiment_of(log, path, forced)
-        log.require(NEEDS[name], f"by identification step {EXPERIMENTS.index(name) + 1}")
-        if name in out:
-            raise UsageError(f"{path}: a second {name} log ({out[name].path}); give one per "
-                             "experiment")
-        out[name] = condition(name, path, log)
-        inputs.append((str(path), name, logmod.sha256(path)))
-    return out, inputs
+        log.require(("t", "u", "x_m", "v_m"), "by identification")
+        runs = _runs_of(log)
+        names = []
+        for i, run in enumerate(runs):
+            label = str(path) if len(runs) == 1 else f"{path} run {i + 1}"
+            if run.n < 50:
+                raise DataError(f"{label}: only {run.n} samples (identification needs 50)")
+            ex = condition(None, label, run)
+            cfg_name = (run.config or {}).get("reference", {}).get("name")
+            if given:
+                ex.name, ex.how = given, "given"
+            elif cfg_name in EXPERIMENTS:
+                ex.name, ex.how = cfg_name, "config"
+            else:
+                ex.name, why = recognise(run.signals["u"], ex.v, run.signals["x_m"])
+                ex.how = f"recognised: {why}"
+                notes.append(f"{label}: taken as {ex.name} ({why}; give --experiment to "
+                             "choose)")
+            inferred = [k for k, v in ex.sensors.sources.items() if v == "inferred"]
+            if inferred:
+                notes.append(f"{label}: sensors {ex.sensors.describe()}")
+            out.setdefault(ex.name, []).append(ex)
+            names.append(ex.name)
+        inputs.append((str(path), ",".join(dict.fromkeys(names)), logmod.sha256(path)))
+    return out, inputs, notes
 
 
 def condition(name, path, log):
-    """One log's conditioned signals: smoothed x, v, a; torque centred on the samples."""
-    res = _resolution(log)
-    v_var = _tacho_var(log)
+    """One run's conditioned signals: smoothed x, v, a; torque centred on the samples.
+
+    The sensors come from the log's rig description or config where stated, else from
+    its signals (:func:`.sensors.describe`): the smoother weighs encoder and tacho by
+    their variances, a delayed tacho is shifted back, and a velocity that is a
+    differenced encoder carries no information of its own (the smoother ignores it).
+    """
+    sens = sensmod.describe(log)
     s = log.signals
-    x, v, a = steps.smooth_states(s["t"], s["x_m"], s["v_m"], max(res * res / 12, 1e-16),
-                                  v_var)
+    v_m = sensmod.aligned_velocity(s["v_m"], sens)
+    x, v, a = steps.smooth_states(s["t"], s["x_m"], v_m, sens.x_var, sens.v_var)
     # u[k] is held over [t_k, t_k+1): the torque that matches a(t_k) is the mean of
     # the samples on either side of the instant
     u = s["u"].copy()
     u[1:] = 0.5 * (s["u"][1:] + s["u"][:-1])
-    return Experiment(name, str(path), log, x, v, a, u, res, noisy=v_var > NOISY_TACHO ** 2)
+    noisy = sens.velocity == "encoder_difference" or sens.v_var > NOISY_TACHO ** 2
+    return Experiment(name, str(path), log, x, v, a, u, sens.resolution, noisy=noisy,
+                      sensors=sens)
 
 
 def _km(experiments, assume):
+    """Km: assumed, the simulation's own, or stated in a rig description."""
     if "Km" in assume:
-        return assume["Km"], True
-    for e in experiments.values():
-        km = (e.log.config or {}).get("plant", {}).get("Km")
-        if isinstance(km, int | float) and e.log.attrs.get("source") == "simulation":
-            return float(km), False
-    return default_config()["plant"]["Km"], True
+        return assume["Km"], True, ""
+    for runs in experiments.values():
+        for e in runs:
+            cfg = e.log.config or {}
+            km = (cfg.get("plant") or {}).get("Km")
+            if not isinstance(km, int | float) or isinstance(km, bool) or not km > 0:
+                continue
+            if e.log.attrs.get("source") == "simulation":
+                return float(km), False, "the motor constant the logs were made with"
+            return float(km), False, f"stated in the rig description of {e.path}"
+    raise UsageError("Km: the logs do not state the motor constant (a rig log states it in its "
+                     "import mapping's [plant] Km); give --assume Km=VALUE (N m/A)")
 
 
 def _run(result, number, title, fn, need=(), where=""):
@@ -182,14 +211,128 @@ def _run(result, number, title, fn, need=(), where=""):
     return r
 
 
+def _direction_values(res):
+    """Per-direction candidates of one run's step result: name -> (value, se)."""
+    d = res.diagnostics
+    if "Fc_dir" in d:
+        fp, fn, sp, sn = d["Fc_dir"]
+        return {"Fc_pos": (fp, sp), "Fc_neg": (fn, sn)}
+    if "ramps" in d and res.step == 2:
+        out = {}
+        for sign, key in ((1.0, "Fs_pos"), (-1.0, "Fs_neg")):
+            vals = np.array([r[2] for r in d["ramps"] if r[2] is not None and r[1] == sign])
+            if len(vals):
+                se = float(np.std(vals, ddof=1) / math.sqrt(len(vals))) if len(vals) > 1 \
+                    else None
+                out[key] = (float(np.median(vals)), se)
+        return out
+    return {}
+
+
+DIRECTIONAL = {"Fc": ("Fc_pos", "Fc_neg"), "Fs": ("Fs_pos", "Fs_neg")}
+
+
+def pool_runs(number, title, results, failures=()):
+    """One step's result from its runs' results: every estimate pooled (:mod:`.pool`).
+
+    ``results`` is ``[(Experiment, StepResult)]``. A name not identified in some runs is
+    pooled over the others (and says so); not identified in all, the first reason stands.
+    Per-direction values are pooled from every run's per-direction fit and kept where
+    the pooled directions differ (3 se and 2 %).
+    """
+    if len(results) == 1 and not failures:
+        return results[0][1]
+    first = results[0][1]
+    names = []
+    for _, r in results:
+        for k in r.estimates:
+            if k not in names and k not in ("Fc_pos", "Fc_neg", "Fs_pos", "Fs_neg"):
+                names.append(k)
+    est, holdout, warnings = {}, {}, []
+    for name in names:
+        got = [(e, r.estimates[name]) for e, r in results
+               if name in r.estimates and r.estimates[name].identified]
+        if not got:
+            est[name] = next(r.estimates[name] for _, r in results if name in r.estimates)
+            continue
+        pooled = pool.pool([pool.RunValue(e.path, x.value, x.std) for e, x in got])
+        proto = got[0][1]
+        missing = len(results) - len(got)
+        src = proto.source
+        extra = pooled.summary(proto.units)
+        if extra:
+            src = f"{src}; {extra}"
+        if missing:
+            src += f"; not identified in {missing} of {len(results)} runs"
+        est[name] = steps.Estimate(name, pooled.value, pooled.se, proto.units, src,
+                                   caveat=proto.caveat)
+        if pooled.holdout_z is not None:
+            holdout[name] = (f"largest leave-one-run-out miss {pooled.holdout_z:.2g} sd "
+                             f"({pooled.holdout_run}) over {pooled.n} runs")
+            if pooled.holdout_z > pool.HOLDOUT_Z:
+                warnings.append(f"{name}: run {pooled.holdout_run} is {pooled.holdout_z:.2g} "
+                                "sd from the other runs' pool (model error or a changed plant)")
+        for lab, val, why in pooled.outliers:
+            warnings.append(f"{name}: outlier run {lab} ({val:.4g}, {why}) left out of the pool")
+    for base, (kp, kn) in DIRECTIONAL.items():
+        if base not in est or not est[base].identified:
+            continue
+        dv = [(e, _direction_values(r)) for e, r in results]
+        side = {}
+        for key in (kp, kn):
+            rv = [pool.RunValue(e.path, d[key][0], d[key][1]) for e, d in dv if key in d]
+            if rv:
+                side[key] = pool.pool(rv)
+        if len(side) == 2:
+            p_, n_ = side[kp], side[kn]
+            dse = math.hypot(p_.se or 0.0, n_.se or 0.0)
+            if abs(p_.value - n_.value) > max(3 * dse, 0.02 * abs(est[base].value)):
+                for key, pv in ((kp, p_), (kn, n_)):
+                    where = "v > 0" if key == kp else "v < 0"
+                    est[key] = steps.Estimate(key, pv.value, pv.se, est[base].units,
+                                              f"{est[base].source} ({where})",
+                                              caveat=est[base].caveat)
+    diag = dict(first.diagnostics)
+    diag["runs"] = [(e.path, {k: x.value for k, x in r.estimates.items()}) for e, r in results]
+    msg = "; ".join(failures)
+    out = steps.StepResult(number, title, "ran", msg, estimates=est, diagnostics=diag)
+    out.holdout = holdout
+    out.warnings = warnings
+    return out
+
+
+def per_run(result, number, title, runs, fn, need=()):
+    """``fn(run)`` on every run of an experiment, pooled; a run that fails is reported."""
+    missing = [n for n in need if n not in result.plant()]
+    if missing:
+        result.steps.append(steps.StepResult(number, title, "skipped",
+                                             f"needs {', '.join(missing)}"))
+        return None
+    results, failures = [], []
+    for e in runs:
+        try:
+            results.append((e, fn(e)))
+        except ValueError as exc:
+            failures.append(f"{e.path}: {exc}")
+    if not results:
+        result.steps = [s for s in result.steps if s.step != number]
+        result.steps.append(steps.StepResult(number, title, "failed", "; ".join(failures)))
+        return None
+    if failures:
+        result.warnings.extend(f"step {number}: {f} (left out)" for f in failures)
+    return pool_runs(number, title, results, failures)
+
+
 def identify(paths, experiment=None, assume=None, options=None):
     """Identify the LuGre plant from the experiments' logs.
 
     Parameters
     ----------
     paths : sequence of path-like
-    experiment : str, optional
-        The experiment of a single log whose config does not say.
+        Any number of logs per experiment; a log may hold several runs.
+    experiment : str or sequence of str, optional
+        The experiment of every log (one name), or of each log in order. Without it a
+        log's config says, or the experiment is recognised from the signals.
     assume : dict, optional
         Values to use where the data cannot determine them (recorded as assumed).
     options : Options, optional
@@ -203,17 +346,18 @@ def identify(paths, experiment=None, assume=None, options=None):
     for k, v in assume.items():
         if k not in schema or k in ("model", "integrator", "substeps"):
             raise UsageError(f"--assume {k}: not a plant parameter ({', '.join(PARAMS)})")
+        if not (isinstance(v, int | float) and math.isfinite(v)):
+            raise UsageError(f"--assume {k}={v}: not a finite number")
         schema[k].check(v, f"--assume {k}")
     opt = options or Options()
     rng = np.random.default_rng(opt.seed)
-    exps, inputs = load_experiments(paths, experiment)
-    result = IdentifyResult(inputs=inputs)
-    km, km_assumed = _km(exps, assume)
+    exps, inputs, notes = load_experiments(paths, experiment)
+    result = IdentifyResult(inputs=inputs, notes=notes)
+    km, km_assumed, km_source = _km(exps, assume)
     if km_assumed:
         result.assumed["Km"] = km
     else:
-        result.estimates["Km"] = steps.Estimate("Km", km, 0.0, "N m/A",
-                                                "the motor constant the logs were made with")
+        result.estimates["Km"] = steps.Estimate("Km", km, 0.0, "N m/A", km_source)
     for k, v in assume.items():
         result.assumed[k] = v
 
@@ -231,6 +375,11 @@ def identify(paths, experiment=None, assume=None, options=None):
             else:  # the latest step decides: an earlier value does not survive it
                 result.estimates.pop(name, None)
                 result.not_identified[name] = est.reason
+        for name, text in step_result.holdout.items():
+            result.holdout[name] = text
+        for w in step_result.warnings:
+            if w not in result.warnings:
+                result.warnings.append(w)
 
     def val(name):
         return result.plant().get(name)
@@ -239,26 +388,32 @@ def identify(paths, experiment=None, assume=None, options=None):
         result.steps.append(steps.StepResult(step, f"step {step}", "skipped",
                                              f"no {name} log"))
 
-    e1 = exps.get("exp_torque")
-    e2, e3, e4 = exps.get("torque_ramps"), exps.get("cosine_position"), exps.get("presliding")
+    r1, r2 = exps.get("exp_torque", []), exps.get("torque_ramps", [])
+    r3, r4 = exps.get("cosine_position", []), exps.get("presliding", [])
 
     def run1(settle=0.0):
-        return _run(result, 1, "J, Fc, sigma2", lambda: steps.step1(
-            e1.log.signals["t"], e1.u, e1.v, e1.a, km, opt.v_min, opt.forgetting, opt.tau,
-            rng=rng, source=f"{e1.path} (exp_torque)", x=e1.x, settle=settle,
-            u_held=e1.log.signals["u"]), where=e1.path)
+        return per_run(result, 1, "J, Fc, sigma2", r1, lambda e: steps.step1(
+            e.log.signals["t"], e.u, e.v, e.a, km, opt.v_min, opt.forgetting, opt.tau,
+            rng=rng, source=f"{e.path} (exp_torque)", x=e.x, settle=settle,
+            u_held=e.log.signals["u"]))
 
-    if e1:
+    if r1:
         keep(run1())
     else:
         absent("exp_torque", 1)
 
+    firsts = {}  # ramp run path -> its own first-pass step-2 result
+
+    def step2_one(e, elastic):
+        r = steps.step2(
+            e.log.signals["t"], e.u, e.log.signals["x_m"], e.a, km, val("J"),
+            e.resolution, opt.band_counts, elastic, rng=rng, source=f"{e.path} (torque_ramps)",
+            Fc=val("Fc"), sigma2=val("sigma2") or 0.0, noisy=e.noisy)
+        firsts[e.path] = r
+        return r
+
     def run2(elastic=0.0):
-        return _run(result, 2, "Fs", lambda: steps.step2(
-            e2.log.signals["t"], e2.u, e2.log.signals["x_m"], e2.a, km, val("J"),
-            e2.resolution, opt.band_counts, elastic, rng=rng, source=f"{e2.path} (torque_ramps)",
-            Fc=val("Fc"), sigma2=val("sigma2") or 0.0, noisy=e2.noisy), need=("J",),
-            where=e2.path)
+        return per_run(result, 2, "Fs", r2, lambda e: step2_one(e, elastic), need=("J",))
 
     def damping_sigma1(s0):
         """``sigma1 = 2 zeta sqrt(sigma0 J) - sigma2``: the damping rule (spec step 4)."""
@@ -270,66 +425,106 @@ def identify(paths, experiment=None, assume=None, options=None):
         p.update(Km=km, sigma0=s0, sigma1=max(damping_sigma1(s0), 0.0))
         return p
 
-    def match(first, plant, rows, horizon=None, xtol=1e-6):
-        """Step 2 by simulation on ``rows`` of the first pass (:func:`steps.step2_matched`)."""
+    def match(e, plant, rows, horizon=None, xtol=1e-6):
+        """Step 2 by simulation on ``rows`` of a run's first pass (:func:`steps.step2_matched`)."""
+        first = firsts[e.path]
         return steps.step2_matched(
-            e2.log.signals["t"], e2.log.signals["u"], e2.log.signals["x_m"], km, plant,
-            first.diagnostics["band"], e2.resolution, rows,
-            source=f"{e2.path} (torque_ramps)", horizon=horizon, xtol=xtol)
+            e.log.signals["t"], e.log.signals["u"], e.log.signals["x_m"], km, plant,
+            first.diagnostics["band"], e.resolution, rows,
+            source=f"{e.path} (torque_ramps)", horizon=horizon, xtol=xtol)
 
-    def run2_matched(first):
+    def run2_matched():
         """Step 2 again: each ramp's Fs from its breakaway moment, by simulation."""
         plant = sim_plant(bristle_stiffness())
         for k in ("vs", "Fc_pos", "Fc_neg"):
             if val(k) is not None:
                 plant[k] = val(k)
-        return _run(result, 2, "Fs", lambda: match(first, plant, first.diagnostics["ramps"]),
-                    need=("J", "Fc", "sigma2", "vs"), where=e2.path)
+        runs = [e for e in r2 if e.path in firsts]
+        return per_run(result, 2, "Fs", runs,
+                       lambda e: match(e, plant, firsts[e.path].diagnostics["ramps"]),
+                       need=("J", "Fc", "sigma2", "vs"))
 
-    def fs_matched_at(first, vs, plant):
-        """Fs from the first breaking ramps' moments, for a given vs (None if none match)."""
-        rows = [r for r in first.diagnostics["ramps"] if r[2] is not None][:SHOOT_RAMPS]
+    per_direction_fs = False
+
+    def shoot_rows():
+        """The ramps matched for Fs(vs): the first SHOOT_RAMPS that broke (per direction
+        where Fs differs by direction), with their runs."""
+        rows = []
+        for sign in ((1.0, -1.0) if per_direction_fs else (None,)):
+            got = []
+            for e in r2:
+                if e.path not in firsts:
+                    continue
+                for r in firsts[e.path].diagnostics["ramps"]:
+                    if r[2] is not None and (sign is None or r[1] == sign):
+                        got.append((e, r))
+            rows.extend(got[:SHOOT_RAMPS])
+        return rows
+
+    def fs_matched_at(vs, plant):
+        """Fs (pos, neg) from the first breaking ramps' moments at ``vs`` (None if none)."""
         q = dict(plant)
         q["vs"] = vs
-        try:
-            return match(first, q, rows, SHOOT_HORIZON, 1e-5).estimates["Fs"].value
-        except ValueError:
+        side = {1.0: [], -1.0: []}
+        for e, row in shoot_rows():
+            try:
+                est = match(e, q, [row], SHOOT_HORIZON, 1e-5).estimates["Fs"].value
+            except ValueError:  # this ramp cannot be matched at this vs: the others can
+                continue
+            side[row[1]].append(est)
+        if not side[1.0] and not side[-1.0]:
             return None
+        if not per_direction_fs:
+            fs = float(np.median(side[1.0] + side[-1.0]))
+            return fs, fs
+        fp = float(np.median(side[1.0])) if side[1.0] else float(np.median(side[-1.0]))
+        fn = float(np.median(side[-1.0])) if side[-1.0] else fp
+        return fp, fn
 
-    def run3_shooting(first):
-        """vs and Fs from the slips of the cosine experiment (:mod:`.shooting`)."""
+    def slips(p):
+        """The slips to re-simulate: closed loop on a simulation log that repeats its
+        experiment, else open loop with the logged torque (any controller)."""
+        if len(r3) == 1:
+            cfg = experiment_config(r3[0], p)
+            if not isinstance(cfg, str):
+                return shooting.SlipWindows(r3[0], cfg), dict(cfg["plant"]), "closed"
+        runs = r3 or r2
+        plant = {k: v for k, v in p.items()}
+        plant.update({k: val(k) for k in ("Fc_pos", "Fc_neg") if val(k) is not None})
+        return openloop.OpenLoopSlips(runs, km), plant, "open"
+
+    def run3_shooting():
+        """vs and Fs from the slips of the low-velocity runs (:mod:`.shooting`)."""
         from scipy.interpolate import PchipInterpolator
         from scipy.optimize import minimize_scalar
 
         p = sim_plant(bristle_stiffness())
-        p.update(Fs=first.estimates["Fs"].value, vs=VS_RANGE[1])
-        cfg = experiment_config(e3, p)
-        if isinstance(cfg, str):
-            raise ValueError(cfg)
-        wins = shooting.SlipWindows(e3, cfg)
-        plant = dict(cfg["plant"])
+        p.update(Fs=val("Fs"), vs=VS_RANGE[1])
+        wins, plant, kind = slips(p)
         plant.update(Fs_pos=None, Fs_neg=None)
 
         def at(vs, fs):
             q = dict(plant)
-            q["vs"], q["Fs"] = vs, fs
+            q["vs"], q["Fs"] = vs, 0.5 * (fs[0] + fs[1])
+            if per_direction_fs:
+                q["Fs_pos"], q["Fs_neg"] = fs
             return q
 
         nodes = np.geomspace(VS_RANGE[0], VS_RANGE[1], SHOOT_NODES)
-        fs_nodes = [fs_matched_at(first, v, plant) for v in nodes]
+        fs_nodes = [fs_matched_at(v, plant) for v in nodes]
         ok = [i for i, f in enumerate(fs_nodes) if f]
         if len(ok) < 3:
             raise ValueError("the ramps' breakaway moments cannot be matched over the vs range")
         lv = np.log(nodes[ok])
-        fs_of = PchipInterpolator(lv, np.log([fs_nodes[i] for i in ok]))
+        fs_of = PchipInterpolator(lv, np.log([fs_nodes[i] for i in ok]), axis=0)
         grid = np.geomspace(nodes[ok[0]], nodes[ok[-1]], SHOOT_GRID)
-        cost = np.array([wins.cost(at(v, math.exp(fs_of(math.log(v))))) for v in grid])
+        cost = np.array([wins.cost(at(v, tuple(np.exp(fs_of(math.log(v)))))) for v in grid])
         exact = {}
 
         def c_exact(log_vs):
             key = round(log_vs, 12)
             if key not in exact:
-                fs = fs_matched_at(first, math.exp(log_vs), plant)
+                fs = fs_matched_at(math.exp(log_vs), plant)
                 exact[key] = (wins.cost(at(math.exp(log_vs), fs)) if fs else np.inf, fs)
             return exact[key][0]
 
@@ -349,18 +544,23 @@ def identify(paths, experiment=None, assume=None, options=None):
                             options={"xatol": 2e-3})
         vs, c_min = math.exp(r.x), float(r.fun)
         fs = exact[round(r.x, 12)][1]
-        src = (f"step 3: {e3.path} (cosine_position), {len(wins.windows)} slips from stuck "
-               f"states re-simulated (closed loop, multiple shooting, "
-               + ("encoder position error, best "
-                  f"{shooting.KEEP_FRACTION:.0%} of the slips" if wins.by_position else
-                  "velocity error") + "), Fs from the ramps' "
+        where = ", ".join(dict.fromkeys(e.path for e, *_ in getattr(wins, "items", [])))
+        where = where or r3[0].path
+        how = ("closed loop, multiple shooting, " + ("encoder position error, best "
+               f"{shooting.KEEP_FRACTION:.0%} of the slips" if wins.by_position else
+               "velocity error")) if kind == "closed" else (
+               "open loop with the logged torque, encoder position error, best "
+               f"{openloop.KEEP_FRACTION:.0%} of the slips")
+        exp_name = "cosine_position" if r3 else "torque_ramps"
+        src = (f"step 3: {where} ({exp_name}), {len(wins.windows)} slips from stuck "
+               f"states re-simulated ({how}), Fs from the ramps' "
                f"breakaway moments for each vs; slip error {c_min:.3g} at the minimum, "
                f"{min(left, right):.3g} at vs x/÷ {SHOOT_STEP:g}")
         diag = {"shoot_vs": grid, "shoot_cost": cost, "shoot_exact": dict(exact)}
         inside = lg_lo < g < lg_hi
         sharp = np.isfinite(c_min) and c_min < SHOOT_CONTRAST * min(left, right)
         if not (fs and inside and sharp):
-            why = (f"the slips of the cosine experiment do not single out a vs (error "
+            why = (f"the slips of the {exp_name} runs do not single out a vs (error "
                    f"{c_min:.3g} at best, {min(left, right):.3g} at x/÷ {SHOOT_STEP:g}"
                    + ("" if inside else f", at the edge of {grid[0]:.3g}..{grid[-1]:.3g} "
                       "rad/s") + ")")
@@ -370,8 +570,8 @@ def identify(paths, experiment=None, assume=None, options=None):
         # uncertainty: the slips resampled, the vertex of a parabola through three points
         h = 0.05
         pts = [vs * (1 - h), vs, vs * (1 + h)]
-        fs_pts = [fs_matched_at(first, pts[0], plant) or fs, fs,  # fs: the match at vs
-                  fs_matched_at(first, pts[2], plant) or fs]
+        fs_pts = [fs_matched_at(pts[0], plant) or fs, fs,  # fs: the match at vs
+                  fs_matched_at(pts[2], plant) or fs]
         per = np.array([wins.errors(at(v, f)) for v, f in zip(pts, fs_pts, strict=True)])
         x3 = np.log(pts)
 
@@ -385,29 +585,37 @@ def identify(paths, experiment=None, assume=None, options=None):
         se = steps.block_bootstrap(vertex, len(wins.windows), 1, rng) if np.all(
             np.isfinite(per)) else None
         est3 = steps.Estimate("vs", vs, None if se is None else float(se), "rad/s", src)
-        src2 = (f"step 2: {e2.path} (torque_ramps), the first {SHOOT_RAMPS} breaking ramps' "
+        ramps_where = ", ".join(dict.fromkeys(e.path for e, _ in shoot_rows()))
+        src2 = (f"step 2: {ramps_where} (torque_ramps), the first {SHOOT_RAMPS} breaking ramps' "
                 "moments matched by simulation at the step-3 vs")
-        # Fs's own spread over the ramps, and vs's carried through Fs(vs) (slope at vs)
-        fs_se = first.estimates["Fs"].std or 0.0
-        if se is not None:
-            fs_se = math.hypot(fs_se, (fs_pts[2] - fs_pts[0]) / (pts[2] - pts[0]) * float(se))
-        est2 = steps.Estimate("Fs", fs, fs_se, "N m", src2)
+        step2_now = first2  # the first pass: its spread over the ramps, its diagnostics
+        est2 = {}
+        for i, key in enumerate(("Fs_pos", "Fs_neg") if per_direction_fs else ("Fs",)):
+            own = step2_now.estimates.get(key) or step2_now.estimates["Fs"]
+            f_se = own.std or 0.0  # its own spread over the ramps, and vs's through Fs(vs)
+            if se is not None:
+                slope = (fs_pts[2][i] - fs_pts[0][i]) / (pts[2] - pts[0])
+                f_se = math.hypot(f_se, slope * float(se))
+            est2[key] = steps.Estimate(key, fs[i], f_se, "N m", src2)
+        if per_direction_fs:
+            f_se = math.hypot(est2["Fs_pos"].std, est2["Fs_neg"].std) / 2
+            est2["Fs"] = steps.Estimate("Fs", 0.5 * (fs[0] + fs[1]), f_se, "N m", src2)
         return (steps.StepResult(3, "vs from low-velocity motion", "ran",
                                  estimates={"vs": est3}, diagnostics=diag),
-                steps.StepResult(2, "Fs from breakaway", "ran", estimates={"Fs": est2},
-                                 diagnostics=first.diagnostics))
+                steps.StepResult(2, "Fs from breakaway", "ran", estimates=est2,
+                                 diagnostics=step2_now.diagnostics))
 
     def step3_on(ex, rng_):
         s = ex.log.signals
         return steps.step3(
             s["t"], ex.u, ex.v, ex.a, km, val("J"), val("Fc"), val("Fs"), val("sigma2"),
-            val("Fc_neg"), val("Fs_neg"), rng=rng_, source=f"{e3.path} (cosine_position)",
+            val("Fc_neg"), val("Fs_neg"), rng=rng_, source=f"{ex.path} (cosine_position)",
             track_error=(s["x_m"] - s["x_ref"]) if ex.noisy and "x_ref" in s else None,
             resolution=ex.resolution)
 
     def run3():
-        return _run(result, 3, "vs", lambda: step3_on(e3, rng),
-                    need=("J", "Fc", "Fs", "sigma2"), where=e3.path)
+        return per_run(result, 3, "vs", r3, lambda e: step3_on(e, rng),
+                       need=("J", "Fc", "Fs", "sigma2"))
 
     def run3_indirect(plain):
         """vs such that step 3 on the simulated experiment gives what it gave on the log.
@@ -423,6 +631,7 @@ def identify(paths, experiment=None, assume=None, options=None):
         est = plain.estimates.get("vs") if plain else None
         if est is None or not est.identified:
             return plain
+        e3 = r3[0]
         target = est.value
         s0 = bristle_stiffness()
         p = dict(result.plant())
@@ -431,9 +640,13 @@ def identify(paths, experiment=None, assume=None, options=None):
         vs, history = target, []
         for _ in range(II_ITERATIONS):
             p["vs"] = vs
-            cfg = experiment_config(e3, p)
+            cfg = experiment_config(e3, p) if len(r3) == 1 else \
+                "several runs: the steady-state value is pooled over them"
             if isinstance(cfg, str):  # cannot repeat the experiment: keep the plain value
                 est.source += f"; not checked by simulation ({cfg})"
+                est.caveat = est.caveat or ("from the steady-sliding relation alone, not "
+                                            "checked by simulation: biased where the stick "
+                                            "hunts near vs")
                 return plain
             sim = condition("cosine_position", e3.path, simulate(cfg))
             h = step3_on(sim, np.random.default_rng(opt.seed)).estimates["vs"].value
@@ -462,10 +675,10 @@ def identify(paths, experiment=None, assume=None, options=None):
         return plain
 
     def run4():
-        return _run(result, 4, "sigma0", lambda: steps.step4(
-            e4.log.signals["t"], e4.u, e4.log.signals["x_m"], e4.a, km, val("J"),
-            e4.resolution, val("Fs"), opt.min_counts, rng=rng,
-            source=f"{e4.path} (presliding)"), need=("J",), where=e4.path)
+        return per_run(result, 4, "sigma0", r4, lambda e: steps.step4(
+            e.log.signals["t"], e.u, e.log.signals["x_m"], e.a, km, val("J"),
+            e.resolution, val("Fs"), opt.min_counts, rng=rng,
+            source=f"{e.path} (presliding)"), need=("J",))
 
     def bristle_stiffness():
         """sigma0, or where it is not identifiable the step-4 bound on it (good to a count)."""
@@ -478,49 +691,51 @@ def identify(paths, experiment=None, assume=None, options=None):
     def elastic():
         """Rest-band allowance for the bristles' own deflection before breakaway."""
         s0 = bristle_stiffness()
-        peak = float(np.max(np.abs(km * e2.u))) if e2 else 0.0
+        peak = max(float(np.max(np.abs(km * e.u))) for e in r2) if r2 else 0.0
         if s0:
             return 6.0 * peak / s0  # quasi-static presliding reaches 6 Fs/sigma0 at 0.9975 Fs
-        return 0.0 if e2.resolution > 0 else DEFAULT_BAND
+        return 0.0 if all(e.resolution > 0 for e in r2) else DEFAULT_BAND
 
-    if e4:
+    if r4:
         keep(run4())  # sigma0 first (plain slope): it sets the breakaway band of step 2
     else:
         absent("presliding", 4)
-    first2 = None
-    if e2:
+    have2, first2 = False, None
+    if r2:
         first2 = run2(elastic())
         keep(first2)
+        have2 = first2 is not None and bool(firsts)
+        per_direction_fs = have2 and "Fs_pos" in first2.estimates
     else:
         absent("torque_ramps", 2)
-    if e4 and "Fs" in result.plant():
+    if r4 and "Fs" in result.plant():
         keep(run4())  # again, with the presliding law that needs Fs
     s0 = bristle_stiffness()
-    if e1 and s0 and val("Fc"):
+    if r1 and s0 and val("Fc"):
         keep(run1(SETTLE_EFOLDS * val("Fc") / s0))  # again, past the bristles' settling
-    if e3:
+    if r3:
         keep(run3())
     else:
         absent("cosine_position", 3)
-    if first2 is not None and e3 and "vs" in result.estimates and bristle_stiffness():
+    if have2 and r3 and "vs" in result.estimates and bristle_stiffness():
         for _ in range(2):  # Fs from the breakaway moments by simulation, then vs again
-            keep(run2_matched(first2))
+            keep(run2_matched())
             keep(run3())
-    if first2 is not None and e3 and bristle_stiffness() and "vs" not in assume \
-            and all(val(k) is not None for k in ("J", "Fc", "sigma2")):
+    if have2 and (r3 or len(r2) > 0) and bristle_stiffness() and "vs" not in assume \
+            and all(val(k) is not None for k in ("J", "Fc", "sigma2", "Fs")):
         why_not = ""
         try:
-            shot3, shot2 = run3_shooting(first2)
+            shot3, shot2 = run3_shooting()
         except ValueError as exc:  # cannot run on these logs: the plain step 3 stands
             shot3, shot2, why_not = None, None, str(exc)
         if shot3 is not None and shot3.estimates["vs"].identified:
             keep(shot3)
             keep(shot2)
-        elif "vs" in result.estimates:  # the plain step-3 value, checked by simulation
+        elif "vs" in result.estimates and r3:  # the plain step-3 value, checked by simulation
             checked = run3_indirect(next(s for s in result.steps if s.step == 3))
             keep(checked)
             if "vs" in result.estimates and checked.diagnostics.get("indirect"):
-                keep(run2_matched(first2))
+                keep(run2_matched())
         elif shot3 is not None:  # neither way: both reasons
             before = result.not_identified.get("vs")
             keep(shot3)
@@ -528,10 +743,13 @@ def identify(paths, experiment=None, assume=None, options=None):
                 result.not_identified["vs"] = f"{before}; and {result.not_identified['vs']}"
         if why_not and "vs" in result.not_identified:
             result.not_identified["vs"] += f"; the slips could not be re-simulated: {why_not}"
-        if "vs" in result.not_identified and e3.noisy:
-            result.not_identified["vs"] += gain_hint(e3, val("Fc"), val("Fs"), km)
-    if first2 is not None and "vs" in result.assumed and bristle_stiffness():
-        keep(run2_matched(first2))
+        elif why_not and not r3:
+            result.not_identified["vs"] = (f"no low-velocity (cosine_position) log, and the "
+                                           f"ramps' slips could not be re-simulated: {why_not}")
+        if "vs" in result.not_identified and r3 and r3[0].noisy:
+            result.not_identified["vs"] += gain_hint(r3[0], val("Fc"), val("Fs"), km)
+    if have2 and "vs" in result.assumed and bristle_stiffness():
+        keep(run2_matched())
     if val("sigma0") is not None and val("J") is not None and "sigma1" not in assume:
         s1 = damping_sigma1(val("sigma0"))
         how = "assumed sigma0" if "sigma0" in assume else "identified sigma0"
@@ -539,6 +757,7 @@ def identify(paths, experiment=None, assume=None, options=None):
             "sigma1", s1, None, "N m s/rad",
             f"damping rule sigma1 = 2 zeta sqrt(sigma0 J) - sigma2, zeta = {opt.zeta:g}, "
             f"from the {how} (not identifiable directly)")
+    physical_filter(result)
     for name in PARAMS:
         if name not in result.plant() and name not in result.not_identified:
             result.not_identified[name] = "no step could determine it from these logs"
@@ -547,8 +766,50 @@ def identify(paths, experiment=None, assume=None, options=None):
                                           "identified"
     result.steps.sort(key=lambda s: s.step)
     result.checks = checks(result.plant())
+    if result.checks.get("passivity") is False:
+        result.warnings.append(
+            "passivity check failed: " + result.checks["passivity_condition"] + " (a sufficient "
+            "condition only: the thesis's own Table 3-1 plant fails it too; sigma1 is the "
+            "damping rule's, not identified)")
     result.fit = validate(result, exps)
     return result
+
+
+def physical_filter(result):
+    """Move every estimate that fails a physical check to ``not_identified`` (and warn).
+
+    ``J > 0``, ``Fc > 0`` (each direction), ``Fs >= Fc`` (each direction), ``vs > 0``,
+    ``sigma0 > 0``, ``sigma1 >= 0``, ``sigma2 >= 0``. A value that fails is not a result:
+    it is never written to ``[plant]``.
+    """
+    est = result.estimates
+
+    def value(k):
+        e = est.get(k)
+        return e.value if e is not None and e.value is not None else None
+
+    def fail(k, why):
+        e = est.pop(k, None)
+        if e is None:
+            return
+        reason = f"identified {e.value:.4g} {e.units}, which fails the physical check {why}"
+        result.not_identified[k] = reason
+        result.warnings.append(f"{k}: {reason}; not written to [plant]")
+
+    for k, rule in (("J", "J > 0"), ("vs", "vs > 0"), ("sigma0", "sigma0 > 0")):
+        if value(k) is not None and not value(k) > 0:
+            fail(k, rule)
+    for k in ("Fc", "Fc_pos", "Fc_neg"):
+        if value(k) is not None and not value(k) > 0:
+            fail(k, f"{k} > 0")
+    for k in ("sigma1", "sigma2"):
+        if value(k) is not None and not value(k) >= 0:
+            fail(k, f"{k} >= 0" + (" (the damping rule: sigma2 exceeds 2 zeta sqrt(sigma0 J))"
+                                   if k == "sigma1" else ""))
+    for suffix in ("", "_pos", "_neg"):
+        fs, fc = value(f"Fs{suffix}"), value(f"Fc{suffix}") or value("Fc")
+        if fs is not None and fc is not None and fs < fc:
+            fail(f"Fs{suffix}", f"Fs{suffix} >= Fc{suffix} ({fc:.4g} N m)")
 
 
 def checks(p):
@@ -573,7 +834,7 @@ def gain_hint(e, Fc, Fs, km):
     K = ((e.log.config or {}).get("controller") or {}).get("K")
     if not (isinstance(K, int | float) and Fs and Fc and Fs > Fc):
         return ""
-    k_max = noisy_tacho_gain(Fc, Fs, km, math.sqrt(_tacho_var(e.log)))
+    k_max = noisy_tacho_gain(Fc, Fs, km, max(e.sensors.tacho_noise, sensmod.NOISE_FLOOR))
     if K <= k_max:
         return ""
     return (f"; the log's gain K = {K:g} feeds the tacho noise back as torque jitter of "
@@ -586,8 +847,12 @@ def experiment_config(e, p):
     from fcls_cli.config import check_plant
 
     cfg = copy.deepcopy(e.log.config or {})
+    if e.log.attrs.get("source") != "simulation":
+        return "a rig log: its controller is not fcls's, so its experiment is not repeated"
     if cfg.get("reference", {}).get("name") not in EXPERIMENTS or "plant" not in cfg:
         return "the log's config does not describe its experiment"
+    if getattr(e.log, "runs", None) and len(e.log.runs) > 1:
+        return "one of several runs in a log"
     base = default_config()
     for section in ("run", "controller", "reference", "sensors", "disturbances",
                     "safeguard", "compensator"):
@@ -605,18 +870,29 @@ def experiment_config(e, p):
 
 
 def validate(result, exps):
-    """Simulate the identified plant on each logged experiment; NRMSE of v against the log."""
+    """The identified plant against every logged run: ``[fit]``, NRMSE of velocity.
+
+    A simulation log whose experiment can be repeated is simulated again on the
+    identified plant (closed loop, its own config). Any other run (a rig's, whatever
+    controller drove it) is driven by its logged torque, restarted from the logged state
+    every ``openloop.FIT_WINDOW_S`` (:func:`.openloop.fit_windows`).
+    """
     from fcls_cli.loop import simulate
 
     p = result.plant()
+    runs = [e for name in EXPERIMENTS for e in exps.get(name, [])]
     if any(k not in p for k in PARAMS):
         return {e.path: {"skipped": "the plant is not complete (see not_identified)"}
-                for e in exps.values()}
+                for e in runs}
     out = {}
-    for e in exps.values():
+    for e in runs:
         base = experiment_config(e, p)
         if isinstance(base, str):
-            out[e.path] = {"skipped": base}
+            nrmse, wins = openloop.fit_windows(e, p, p["Km"])
+            out[e.path] = {"nrmse_v": nrmse if math.isfinite(nrmse) else "diverged",
+                           "experiment": e.name,
+                           "how": f"driven by the logged u, restarted from the logged state "
+                                  f"every {openloop.FIT_WINDOW_S:g} s ({wins} windows)"}
             continue
         sim = simulate(base)
         n = min(sim.n, e.log.n)
@@ -649,7 +925,11 @@ def to_toml_doc(result, command=""):
     doc["steps"] = {f"step{s.step}": (s.status if not s.message else f"{s.status}: {s.message}")
                     for s in result.steps}
     doc["checks"] = result.checks
+    if result.holdout:
+        doc["holdout"] = dict(result.holdout)
     doc["fit"] = {k: v for k, v in result.fit.items()}
+    if result.notes or result.warnings:
+        doc["notes"] = {"inputs": list(result.notes), "warnings": list(result.warnings)}
     doc["provenance"] = {"fcls": result.version, "command": command,
                          "inputs": [{"path": p, "experiment": n, "sha256": h}
                                     for p, n, h in result.inputs]}

@@ -48,6 +48,8 @@ class StepResult:
     message: str = ""
     estimates: dict = field(default_factory=dict)
     diagnostics: dict = field(default_factory=dict)  # arrays for the identify report
+    holdout: dict = field(default_factory=dict)  # name -> held-out-run check (pooled runs)
+    warnings: list = field(default_factory=list)  # outlier runs, runs that failed
 
 
 # ------------------------------------------------------------------ signal conditioning

@@ -1,0 +1,49 @@
+"""Which identification experiment a log holds, from its signals alone.
+
+Used when neither ``--experiment`` nor the log's config says. The features are
+dimensionless or in the log's own scale, so any controller and profile qualifies:
+
+- ``presliding``: the stick never slides: the encoder velocity stays below
+  ``PRESLIDING_V`` and the position spans less than ``PRESLIDING_SPAN``;
+- ``exp_torque`` (gross sliding): at least ``GROSS_FRACTION`` of the samples move
+  faster than ``GROSS_V`` and both directions reach it;
+- ``torque_ramps`` (breakaway): the torque comes in separate ramps (``|u|`` on and
+  off), each starting from a stuck stick;
+- ``cosine_position`` (low velocity): everything else that moves, slowly.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fcls_cli.identify.steps import ramp_segments
+
+PRESLIDING_V = 0.02  # rad/s
+PRESLIDING_SPAN = 2e-3  # rad
+GROSS_V = 1.0  # rad/s
+GROSS_FRACTION = 0.25
+RAMPS_MIN = 3
+
+
+def recognise(u, v, x_m):
+    """``(experiment, reason)`` for one run from its torque, velocity and position."""
+    av = np.abs(v)
+    span = float(np.ptp(x_m))
+    vmax = float(np.quantile(av, 0.995))
+    if vmax < PRESLIDING_V and span < PRESLIDING_SPAN:
+        return "presliding", (f"the stick never slides (|v| below {vmax:.2g} rad/s, "
+                              f"span {span:.3g} rad)")
+    fast = av > GROSS_V
+    frac = float(np.mean(fast))
+    both = np.any(v > GROSS_V) and np.any(v < -GROSS_V)
+    if frac >= GROSS_FRACTION and both:
+        return "exp_torque", (f"gross sliding: {frac:.0%} of the samples above {GROSS_V:g} "
+                              "rad/s, both directions")
+    segs = ramp_segments(u)
+    if len(segs) >= RAMPS_MIN:
+        quiet = [s for s in segs if np.all(av[s[0]:s[0] + 5] < 0.05 * max(vmax, 1e-9))]
+        if len(quiet) >= RAMPS_MIN:
+            return "torque_ramps", (f"{len(segs)} separate torque ramps, "
+                                    f"{len(quiet)} starting from rest")
+    return "cosine_position", (f"slow motion (|v| up to {vmax:.2g} rad/s, "
+                               f"{frac:.0%} above {GROSS_V:g} rad/s): low-velocity tracking")

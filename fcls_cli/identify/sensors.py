@@ -1,0 +1,252 @@
+"""Describe a log's sensors: from its rig description where stated, else from its signals.
+
+A simulation log's config states every sensor. A rig log states what its import
+mapping gave (``[sensors]``); everything else is inferred from the signals and
+said so:
+
+- encoder resolution: the position increments are integer multiples of one count;
+- velocity from encoder differences: ``v_m[k] = (x_m[k-d] - x_m[k-d-N]) / (N dt)``
+  matched exactly for some ``N`` and delay ``d``;
+- tacho quantisation: the velocity values lie on a grid;
+- tacho delay: the lag that best aligns ``v_m`` with the encoder's own velocity (a
+  Savitzky-Golay derivative of ``x_m``);
+- tacho noise: the robust spread (1.4826 MAD) of ``v_m`` about that velocity, not of
+  sample-to-sample differences (which include the true acceleration).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.signal import savgol_filter
+
+MAX_DIFF_SAMPLES = 10
+MAX_DELAY = 10
+SG_WINDOW_S = 0.015  # s: the encoder-velocity reference's Savitzky-Golay window
+NOISE_FLOOR = 1e-5  # rad/s: the smallest tacho noise assumed (keeps the smoother honest)
+
+
+@dataclass
+class Sensors:
+    """What the identification assumes about one log's sensors.
+
+    Attributes
+    ----------
+    resolution : float
+        Encoder resolution, rad/count (0: not quantised).
+    velocity : str
+        ``"tacho"`` or ``"encoder_difference"``.
+    difference_samples : int
+        N of an encoder-difference velocity.
+    delay : int
+        Samples by which ``v_m`` lags the motion.
+    tacho_noise, quantisation, filter_tau : float
+        Tacho white-noise std (rad/s), quantisation step (rad/s), first-order filter (s).
+    sources : dict
+        Key -> ``"stated"`` (rig description or simulation config) or ``"inferred"``.
+    """
+
+    resolution: float = 0.0
+    velocity: str = "tacho"
+    difference_samples: int = 1
+    delay: int = 0
+    tacho_noise: float = 0.0
+    quantisation: float = 0.0
+    filter_tau: float = 0.0
+    sources: dict = field(default_factory=dict)
+
+    @property
+    def v_var(self):
+        """Variance the smoother gives ``v_m`` (huge for a differenced encoder: ignore it)."""
+        if self.velocity == "encoder_difference":
+            return 1e6
+        return max(self.tacho_noise ** 2 + self.quantisation ** 2 / 12.0, NOISE_FLOOR ** 2)
+
+    @property
+    def x_var(self):
+        """Encoder variance, ``res^2 / 12``."""
+        return max(self.resolution ** 2 / 12.0, 1e-16)
+
+    @property
+    def lag(self):
+        """Samples to shift ``v_m`` back by to align it with the motion (delay + filter)."""
+        return self.delay
+
+    def describe(self):
+        """One line for the user: each value and whether it was stated or inferred."""
+        def tag(key):
+            return self.sources.get(key, "default")
+
+        parts = [f"encoder {self.resolution:.4g} rad/count ({tag('encoder_resolution')})"
+                 if self.resolution > 0 else f"encoder not quantised ({tag('encoder_resolution')})"]
+        if self.velocity == "encoder_difference":
+            parts.append(f"velocity from encoder differences over {self.difference_samples} "
+                         f"samples ({tag('velocity_source')})")
+        else:
+            parts.append(f"tacho noise {self.tacho_noise:.3g} rad/s ({tag('tacho_noise')})")
+            if self.quantisation > 0:
+                parts.append(f"quantised to {self.quantisation:.3g} rad/s "
+                             f"({tag('tacho_quantisation')})")
+            if self.filter_tau > 0:
+                parts.append(f"filter {self.filter_tau:.3g} s ({tag('tacho_filter_tau')})")
+        parts.append(f"delay {self.delay} samples ({tag('velocity_delay')})")
+        return ", ".join(parts)
+
+
+# ------------------------------------------------------------------ inference
+def infer_resolution(x_m):
+    """Encoder resolution from the position increments (0.0 if not quantised)."""
+    x = np.asarray(x_m, float)
+    d = np.abs(np.diff(x))
+    scale = max(float(np.max(np.abs(x))), 1e-30)
+    d = d[d > 1e-9 * scale]
+    if len(d) < 5:
+        return 0.0
+    q0 = float(np.min(d))
+    r = d / q0
+    if np.median(np.abs(r - np.round(r))) > 0.02:
+        return 0.0
+    one = d[np.round(r) == 1]
+    q = float(np.median(one)) if len(one) else q0
+    # every reading on one grid (an offset allowed)
+    frac = (x - x[0]) / q
+    if np.quantile(np.abs(frac - np.round(frac)), 0.99) > 0.05:
+        return 0.0
+    return q
+
+
+def infer_difference(x_m, v_m, dt, resolution):
+    """``(N, d)`` if ``v_m`` is the encoder difference over N samples delayed by d, else None."""
+    x, v = np.asarray(x_m, float), np.asarray(v_m, float)
+    n = len(x)
+    if n < 4 * (MAX_DIFF_SAMPLES + MAX_DELAY) or not np.any(v):
+        return None
+    tol_scale = max(float(np.max(np.abs(v))), 1e-30)
+    for N in range(1, MAX_DIFF_SAMPLES + 1):
+        for d in range(MAX_DELAY + 1):
+            k0 = N + d
+            pred = (x[k0 - d:n - d] - x[k0 - d - N:n - d - N]) / (N * dt)
+            err = np.abs(v[k0:] - pred)
+            tol = max(1e-3 * resolution / (N * dt), 1e-9 * tol_scale)
+            if np.quantile(err, 0.99) <= tol:
+                return N, d
+    return None
+
+
+def infer_quantisation(v_m):
+    """The velocity grid step if the values lie on one (0.0 otherwise)."""
+    v = np.asarray(v_m, float)
+    u = np.unique(v)
+    if len(u) < 3 or len(u) > 0.3 * len(v):
+        return 0.0
+    return infer_resolution(u)
+
+
+def encoder_velocity(x_m, dt, window_s=SG_WINDOW_S):
+    """The encoder's own velocity: a quadratic Savitzky-Golay derivative of ``x_m``."""
+    w = max(5, int(round(window_s / dt)) | 1)
+    if len(x_m) <= w:
+        return np.gradient(np.asarray(x_m, float), dt)
+    return savgol_filter(np.asarray(x_m, float), w, 2, deriv=1, delta=dt)
+
+
+def infer_delay(v_m, v_enc, max_delay=MAX_DELAY):
+    """Samples by which ``v_m`` lags ``v_enc`` (least squares over integer lags)."""
+    v, ve = np.asarray(v_m, float), np.asarray(v_enc, float)
+    n = len(v)
+    if n < 10 * (max_delay + 1):
+        return 0
+    best, best_err = 0, math.inf
+    m = n - max_delay
+    for d in range(max_delay + 1):
+        err = float(np.mean((v[d:d + m] - ve[:m]) ** 2))
+        if err < best_err * (1.0 - 1e-9):
+            best, best_err = d, err
+    return best
+
+
+def infer_noise(v_m, v_enc, delay):
+    """Robust std of the tacho about the encoder velocity, after the delay."""
+    v, ve = np.asarray(v_m, float), np.asarray(v_enc, float)
+    m = len(v) - delay
+    r = v[delay:delay + m] - ve[:m]
+    r = r - np.median(r)
+    return float(1.4826 * np.median(np.abs(r)))
+
+
+# ------------------------------------------------------------------ the description
+def describe(log):
+    """The :class:`Sensors` of ``log``: stated values, the rest inferred (and said so)."""
+    cfg = (log.config or {}).get("sensors") or {}
+    simulated = log.attrs.get("source") == "simulation"
+    s = log.signals
+    dt = 1.0 / float(log.attrs["sample_rate_hz"])
+    out = Sensors()
+
+    def stated(key):
+        value = cfg.get(key)
+        return value is not None and not (isinstance(value, float) and math.isnan(value))
+
+    def take(key, attr, kind=float):
+        setattr(out, attr, kind(cfg[key]))
+        out.sources[key] = "stated"
+
+    if stated("encoder_resolution"):
+        take("encoder_resolution", "resolution")
+    else:
+        out.resolution = infer_resolution(s["x_m"])
+        out.sources["encoder_resolution"] = "inferred"
+    if stated("velocity_source"):
+        take("velocity_source", "velocity", str)
+        if stated("difference_samples"):
+            take("difference_samples", "difference_samples", int)
+    elif simulated:
+        out.sources["velocity_source"] = "stated"
+    else:
+        found = infer_difference(s["x_m"], s["v_m"], dt, out.resolution)
+        out.sources["velocity_source"] = "inferred"
+        if found:
+            out.velocity = "encoder_difference"
+            out.difference_samples, out.delay = found
+            out.sources["velocity_delay"] = "inferred"
+    if out.velocity == "encoder_difference":
+        if stated("velocity_delay"):
+            take("velocity_delay", "delay", int)
+        return out
+    if stated("tacho_filter_tau"):
+        take("tacho_filter_tau", "filter_tau")
+    if stated("tacho_quantisation"):
+        take("tacho_quantisation", "quantisation")
+    elif not simulated:
+        out.quantisation = infer_quantisation(s["v_m"])
+        out.sources["tacho_quantisation"] = "inferred"
+    v_enc = None
+    if stated("velocity_delay"):
+        take("velocity_delay", "delay", int)
+    elif simulated:
+        out.sources["velocity_delay"] = "stated"
+    else:
+        v_enc = encoder_velocity(s["x_m"], dt)
+        out.delay = infer_delay(s["v_m"], v_enc)
+        out.sources["velocity_delay"] = "inferred"
+    if stated("tacho_noise"):
+        take("tacho_noise", "tacho_noise")
+    else:
+        if v_enc is None:
+            v_enc = encoder_velocity(s["x_m"], dt)
+        noise = infer_noise(s["v_m"], v_enc, out.delay)
+        # what a quantiser alone explains is not noise
+        out.tacho_noise = math.sqrt(max(noise ** 2 - out.quantisation ** 2 / 12.0, 0.0))
+        out.sources["tacho_noise"] = "inferred"
+    return out
+
+
+def aligned_velocity(v_m, sensors):
+    """``v_m`` shifted back by the sensor's lag (the last values held)."""
+    d = sensors.lag
+    v = np.asarray(v_m, float)
+    if d <= 0:
+        return v
+    return np.concatenate([v[d:], np.full(d, v[-1])])
