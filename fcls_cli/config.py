@@ -72,6 +72,17 @@ SENSORS = (
     Param("tacho_offset", float, 0.0, "rad/s", "tacho offset"),
     Param("tacho_noise", float, 0.0, "rad/s", "tacho white-noise standard deviation", low=0.0),
     Param("tacho_filter_tau", float, 0.0, "s", "first-order tacho filter (0 = none)", low=0.0),
+    Param("tacho_quantisation", float, 0.0, "rad/s",
+          "velocity measurement rounded to a multiple of this (0 = none)", low=0.0),
+    Param("velocity_source", str, "tacho", "",
+          "v_m from the tacho, or encoder_difference: (x_m[k] - x_m[k-N]) / (N dt), "
+          "N = difference_samples; tacho gain/offset/noise/filter then do not apply",
+          choices=("tacho", "encoder_difference")),
+    Param("difference_samples", int, 1, "", "N of encoder_difference (fewer at the start)",
+          low=1, high=1000),
+    Param("velocity_delay", int, 0, "samples",
+          "v_m (fed back and logged) is the measurement this many samples earlier", low=0,
+          high=1000),
 )
 
 DISTURBANCES = (

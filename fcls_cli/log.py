@@ -8,6 +8,7 @@ run never leaves a truncated log under the final name.
 from __future__ import annotations
 
 import contextlib
+import copy
 import datetime as _dt
 import hashlib
 import json
@@ -66,6 +67,17 @@ class Log:
         The parsed configuration.
     path : Path or None
         Where the log was read from.
+    runs : list of (int, int) or None
+        ``/runs``: the log holds several runs of one experiment (for example one rig
+        export per file), run ``i`` being samples ``start:stop`` (half-open, contiguous,
+        covering ``[0, n)``); ``t`` is continuous and uniform across them. ``None``: one
+        run. Use :meth:`run_slices` or :meth:`split_runs` rather than this directly.
+    run_files : list of dict or None
+        For ``runs``: where each run came from, ``{"file", "sha256", "t0"}`` (``t0``:
+        the run's own first sample time before it was shifted to follow the previous run).
+    run_index : int or None
+        Set on the logs :meth:`split_runs` returns: the run's 0-based index in its log
+        (to name it "FILE run 2": ``run_index + 1``).
     """
 
     attrs: dict
@@ -79,6 +91,9 @@ class Log:
     path: Path | None = None
     analysis: dict = field(default_factory=dict)
     analysis_units: dict = field(default_factory=dict)
+    runs: list | None = None
+    run_files: list | None = None
+    run_index: int | None = None
 
     @property
     def n(self):
@@ -89,6 +104,33 @@ class Log:
     def duration(self):
         """Run length in s (``N / sample_rate_hz``)."""
         return self.n / float(self.attrs["sample_rate_hz"])
+
+    def run_slices(self):
+        """The runs as a list of ``slice`` of the samples (one slice for a one-run log)."""
+        if not self.runs:
+            return [slice(0, self.n)]
+        return [slice(int(a), int(b)) for a, b in self.runs]
+
+    def split_runs(self):
+        """One :class:`Log` per run: signals, traces and events of that run only.
+
+        Each has ``runs = None``, ``run_index`` set, the same ``attrs``, ``config``
+        (copies) and ``path``. Whole-log items (``state``, ``analysis``) are not
+        carried over: they describe the log, not one run.
+        """
+        t = self.signals["t"]
+        slices = self.run_slices()
+        out = []
+        for i, s in enumerate(slices):
+            lo = -math.inf if i == 0 else float(t[s.start])
+            hi = math.inf if i == len(slices) - 1 else float(t[s.stop])
+            out.append(Log(
+                attrs=dict(self.attrs), signals={k: v[s] for k, v in self.signals.items()},
+                units=dict(self.units), traces={k: v[s] for k, v in self.traces.items()},
+                trace_units=dict(self.trace_units),
+                events=[dict(e) for e in self.events if lo <= e["t"] < hi],
+                config=copy.deepcopy(self.config), path=self.path, run_index=i))
+        return out
 
     def to_hdf5(self, path, created_utc=None):
         """Write the log atomically to ``path`` (see :func:`write_log`)."""
@@ -227,43 +269,137 @@ def write_log(log, path, created_utc=None):
         Timestamp to record (default: now). Everything else is a function of
         the log's content, so equal logs give equal files but for this.
     """
+    _check_writable(log, path)
+    with atomic_output(path) as tmp:
+        _write_h5(log, tmp, created_utc)
+
+
+def write_logs(logs, created_utc=None, verify=True):
+    """Write several logs all or nothing; return them as read back (when ``verify``).
+
+    Parameters
+    ----------
+    logs : dict
+        ``{path: Log}``.
+    created_utc : str, optional
+    verify : bool
+        Read every temporary file back with :func:`read_log` before any is renamed
+        into place, so a log the reader would refuse is never written.
+
+    Each log goes to a temporary name beside its target; only when every one is
+    complete (and verified) are they renamed. On any exception (interruption
+    included) the temporary files are removed and no target is touched.
+    """
+    tmps, back = [], {}
+    try:
+        for path, log in logs.items():
+            path = Path(path)
+            _check_writable(log, path)
+            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+            tmps.append((tmp, path))
+            _write_h5(log, tmp, created_utc)
+            if verify:
+                try:
+                    got = read_log(tmp)
+                except DataError as exc:
+                    raise DataError(str(exc).replace(str(tmp), str(path), 1)) from None
+                got.path = path
+                back[path] = got
+        interrupt.check()
+        for tmp, path in tmps:
+            os.replace(tmp, path)
+        tmps = []
+    finally:
+        for tmp, _ in tmps:
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+    return back
+
+
+def _check_writable(log, path):
     for key in ("title", "label", "config", "parent"):
         if "\x00" in str(log.attrs.get(key, "")):
             raise UsageError(f"{path}: the {key} contains a NUL character, which HDF5 cannot store")
-    with atomic_output(path) as tmp:
-        with h5py.File(tmp, "w", track_order=True) as f:
-            f.attrs["fcls_format"] = FORMAT
-            f.attrs["fcls_format_version"] = FORMAT_VERSION
-            f.attrs["created_utc"] = created_utc or utc_now()
-            for key in ("source", "producer", "title", "compensator", "label", "config",
-                        "parent", "training"):
-                if key in log.attrs:
-                    f.attrs[key] = str(log.attrs[key])
-            f.attrs["sample_rate_hz"] = float(log.attrs["sample_rate_hz"])
-            sig = f.create_group("signals", track_order=True)
-            for name, data in log.signals.items():
-                _dataset(sig, name, data, log.units.get(name, SIGNAL_UNITS.get(name, "")))
-            comp = f.create_group("compensator", track_order=True)
-            for name, data in log.traces.items():
-                _dataset(comp, name, data, log.trace_units.get(name, ""))
-            if log.state:
-                st = comp.create_group("state", track_order=True)
-                for name, data in log.state.items():
-                    arr = np.atleast_1d(np.asarray(data, dtype=np.float64))
-                    st.create_dataset(name, data=arr, track_times=False)
-            if log.analysis:
-                an = f.create_group("analysis", track_order=True)
-                for name, data in log.analysis.items():
-                    ds = an.create_dataset(name, data=np.asarray(data, dtype=np.float64),
-                                           track_times=False)
-                    ds.attrs["units"] = log.analysis_units.get(name, "")
-            ev = f.create_group("events", track_order=True)
-            if log.events:
-                ds = ev.create_dataset("t", data=np.array([e["t"] for e in log.events]),
+    if log.runs is not None:
+        check_runs(log.runs, log.n, log.run_files, path)
+
+
+def check_runs(runs, n, files, where):
+    """Validate a run table (``[(start, stop), ...]``) for ``n`` samples; return it as tuples.
+
+    Raises DataError (one line naming ``where``) unless the runs are non-empty,
+    contiguous, half-open and cover ``[0, n)``, and ``files`` (if given) has one entry
+    ``{"file": str, "sha256": str, "t0": number}`` per run.
+    """
+    runs = [(int(a), int(b)) for a, b in runs]
+    if not runs:
+        raise DataError(f"{where}: /runs holds no run")
+    if runs[0][0] != 0:
+        raise DataError(f"{where}: /runs starts at sample {runs[0][0]}, not 0")
+    for i, (a, b) in enumerate(runs):
+        if not a < b:
+            raise DataError(f"{where}: /runs run {i + 1} is empty or reversed ({a}:{b})")
+        if i and a != runs[i - 1][1]:
+            raise DataError(f"{where}: /runs run {i + 1} starts at sample {a}, run {i} "
+                            f"stops at {runs[i - 1][1]}: runs must be contiguous")
+    if runs[-1][1] != n:
+        raise DataError(f"{where}: /runs ends at sample {runs[-1][1]}, the log has {n}")
+    if files is not None:
+        if not isinstance(files, list) or len(files) != len(runs):
+            raise DataError(f"{where}: /runs files must be a list of {len(runs)} entries")
+        for i, entry in enumerate(files):
+            ok = (isinstance(entry, dict) and isinstance(entry.get("file"), str)
+                  and isinstance(entry.get("sha256"), str)
+                  and isinstance(entry.get("t0"), int | float)
+                  and not isinstance(entry.get("t0"), bool) and math.isfinite(entry["t0"]))
+            if not ok:
+                raise DataError(f"{where}: /runs files entry {i + 1} must be "
+                                '{"file": text, "sha256": text, "t0": number}')
+    return runs
+
+
+def _write_h5(log, tmp, created_utc):
+    with h5py.File(tmp, "w", track_order=True) as f:
+        f.attrs["fcls_format"] = FORMAT
+        f.attrs["fcls_format_version"] = FORMAT_VERSION
+        f.attrs["created_utc"] = created_utc or utc_now()
+        for key in ("source", "producer", "title", "compensator", "label", "config",
+                    "parent", "training"):
+            if key in log.attrs:
+                f.attrs[key] = str(log.attrs[key])
+        f.attrs["sample_rate_hz"] = float(log.attrs["sample_rate_hz"])
+        sig = f.create_group("signals", track_order=True)
+        for name, data in log.signals.items():
+            _dataset(sig, name, data, log.units.get(name, SIGNAL_UNITS.get(name, "")))
+        comp = f.create_group("compensator", track_order=True)
+        for name, data in log.traces.items():
+            _dataset(comp, name, data, log.trace_units.get(name, ""))
+        if log.state:
+            st = comp.create_group("state", track_order=True)
+            for name, data in log.state.items():
+                arr = np.atleast_1d(np.asarray(data, dtype=np.float64))
+                st.create_dataset(name, data=arr, track_times=False)
+        if log.analysis:
+            an = f.create_group("analysis", track_order=True)
+            for name, data in log.analysis.items():
+                ds = an.create_dataset(name, data=np.asarray(data, dtype=np.float64),
                                        track_times=False)
-                ds.attrs["units"] = "s"
-                ev.create_dataset("reason", data=[e["reason"] for e in log.events],
-                                  dtype=h5py.string_dtype(), track_times=False)
+                ds.attrs["units"] = log.analysis_units.get(name, "")
+        ev = f.create_group("events", track_order=True)
+        if log.events:
+            ds = ev.create_dataset("t", data=np.array([e["t"] for e in log.events]),
+                                   track_times=False)
+            ds.attrs["units"] = "s"
+            ev.create_dataset("reason", data=[e["reason"] for e in log.events],
+                              dtype=h5py.string_dtype(), track_times=False)
+        if log.runs is not None:
+            rg = f.create_group("runs", track_order=True)
+            rg.create_dataset("start", data=np.array([a for a, _ in log.runs], np.int64),
+                              track_times=False)
+            rg.create_dataset("stop", data=np.array([b for _, b in log.runs], np.int64),
+                              track_times=False)
+            if log.run_files is not None:
+                rg.attrs["files"] = json.dumps(log.run_files, sort_keys=True)
 
 
 def _attr_str(f, key, path, required=True):
@@ -458,9 +594,41 @@ def _read(f, path, wanted):
         except (KeyError, ValueError, TypeError):
             raise DataError(f"{path}: /events is malformed") from None
         events = [{"t": float(a), "reason": b} for a, b in zip(times, reasons, strict=False)]
+    runs, run_files = _read_runs(f, path, n)
     return Log(attrs=attrs, signals=signals, units=units, traces=traces,
                trace_units=trace_units, state=state, events=events, config=config, path=path,
-               analysis=analysis, analysis_units=analysis_units)
+               analysis=analysis, analysis_units=analysis_units, runs=runs,
+               run_files=run_files)
+
+
+def _read_runs(f, path, n):
+    if "runs" not in f:
+        return None, None
+    rg = f["runs"]
+    if not isinstance(rg, h5py.Group):
+        raise DataError(f"{path}: /runs is not a group")
+    cols = []
+    for name in ("start", "stop"):
+        ds = rg.get(name)
+        if not isinstance(ds, h5py.Dataset):
+            raise DataError(f"{path}: /runs/{name} missing")
+        if ds.ndim != 1 or ds.dtype.kind not in "iu":
+            raise DataError(f"{path}: /runs/{name} must be a 1-D integer dataset, has shape "
+                            f"{ds.shape} and dtype {ds.dtype}")
+        cols.append(np.asarray(ds[()], dtype=np.int64))
+    if len(cols[0]) != len(cols[1]):
+        raise DataError(f"{path}: /runs/start has {len(cols[0])} entries, /runs/stop "
+                        f"{len(cols[1])}")
+    files = None
+    if "files" in rg.attrs:
+        text = _attr_str(rg, "files", path)
+        try:
+            files = json.loads(text)
+        except json.JSONDecodeError:
+            raise DataError(f"{path}: /runs attribute 'files' is not JSON") from None
+    runs = check_runs(list(zip(cols[0].tolist(), cols[1].tolist(), strict=True)), n, files,
+                      path)
+    return runs, files
 
 
 def summary(log):
@@ -484,6 +652,12 @@ def summary(log):
         "samples": log.n,
         "duration_s": log.duration,
         "parent": log.attrs.get("parent", ""),
+        "runs": len(log.run_slices()),
+        "run_table": [
+            {"run": i + 1, "start": s.start, "stop": s.stop,
+             **({k: log.run_files[i][k] for k in ("file", "sha256", "t0")}
+                if log.run_files else {})}
+            for i, s in enumerate(log.run_slices())],
         "signals": rows,
         "events": log.events,
         "config": log.config,

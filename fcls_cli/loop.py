@@ -15,6 +15,19 @@ At sample k (spec model.md, the rig's "Original Controller"):
 
 then the plant is advanced over one sample with ``u_k`` held (or ``u_{k-1}``
 with the one-sample actuation delay).
+
+The velocity measurement ``v_m_k`` (fed back and logged) is, in this order:
+the tacho (gain, offset, noise, first-order filter) or, with
+``sensors.velocity_source = encoder_difference``, the encoder difference
+``(x_m_k - x_m_{k-N}) / (N T)`` (``N = difference_samples``; over the ``k``
+samples that exist while ``k < N``, and 0 at the first sample); then rounded to
+a multiple of ``tacho_quantisation``; then delayed by ``velocity_delay``
+samples (the first measurement until the delay has filled). The differencing
+and the delay keep ring buffers in the loop state (:func:`new_loop_state`), so
+a run split into chunks is the same run. With ``controller.comp_rate > 1`` the
+encoder is re-read at each sub-evaluation and the undelayed tacho too, but a
+differenced or delayed velocity is a loop-rate signal: it is held over the
+sample's sub-evaluations, and the buffers advance once per sample.
 """
 
 from __future__ import annotations
@@ -40,7 +53,7 @@ from fcls_cli.compensators.base import (
     IN_XREF,
     N_IN,
 )
-from fcls_cli.config import to_json
+from fcls_cli.config import SENSORS, to_json
 from fcls_cli.log import Log
 from fcls_cli.metrics import run_metrics
 from fcls_cli.model import friction
@@ -60,6 +73,7 @@ from fcls_cli.model.plant import (
     plant_step,
 )
 from fcls_cli.references import REFERENCES
+from fcls_cli.schema import by_name
 
 SIGNALS = (
     ("t", "s"), ("v_ref", "rad/s"), ("x_ref", "rad"), ("a_ref", "rad/s^2"), ("x_m", "rad"),
@@ -73,12 +87,21 @@ SIGNALS = (
 C_DT, C_K, C_TAUI, C_AW, C_TAME, C_UMIN, C_UMAX, C_DELAY, C_MODE, C_KX, C_MULT = range(11)
 MODES = {"velocity": 0, "position": 1, "open_loop": 2}
 # Sensor vector
-E_RES, E_GAIN, E_OFFSET, E_FTAU = range(4)
+E_RES, E_GAIN, E_OFFSET, E_FTAU, E_VQUANT, E_VSOURCE, E_NDIFF, E_VDELAY = range(8)
+N_SENS = 8
+VELOCITY_SOURCES = {"tacho": 0, "encoder_difference": 1}
 # Safeguard vector
 G_ENABLED, G_XLIM, G_VLIM = range(3)
-# Loop state vector: PI integrator, tacho filter, previous u, plant x v z
-L_I, L_VF, L_UPREV, L_X, L_V, L_Z = range(6)
-N_LOOPSTATE = 6
+# Loop state vector: PI integrator, tacho filter, previous u, plant x v z, samples measured,
+# then the ring buffers: the last N encoder readings (encoder_difference) at B_XM and the
+# last d velocity measurements (velocity_delay) at B_VM, each sized for its largest setting
+# so that a plain ``np.zeros(N_LOOPSTATE)`` fits every sensor configuration
+L_I, L_VF, L_UPREV, L_X, L_V, L_Z, L_COUNT = range(7)
+MAX_DIFF = int(by_name(SENSORS)["difference_samples"].high)
+MAX_VDELAY = int(by_name(SENSORS)["velocity_delay"].high)
+B_XM = 7
+B_VM = B_XM + MAX_DIFF
+N_LOOPSTATE = B_VM + MAX_VDELAY
 
 EVENTS = {
     1: "safeguard: position limit",
@@ -96,7 +119,7 @@ LOOP_SIG = types.void(types.int64, types.int64, A1, A1, A1, A1, A2, A1, A1, LOAD
 
 @nb.njit(cache=True)
 def _measure(sens_p, x, v, noise, vf, first, hstep):
-    """Encoder and tacho: returns ``(x_m, v_m, filter state)``."""
+    """Encoder and tacho: returns ``(x_m, tacho reading, filter state)``."""
     res = sens_p[E_RES]
     xm = res * math.floor(x / res + 0.5) if res > 0.0 else x
     vraw = sens_p[E_GAIN] * v + sens_p[E_OFFSET] + noise
@@ -108,6 +131,39 @@ def _measure(sens_p, x, v, noise, vf, first, hstep):
             vf += (1.0 - math.exp(-hstep / ftau)) * (vraw - vf)  # exact for a held input
         return xm, vf, vf
     return xm, vraw, vf
+
+
+@nb.njit(cache=True)
+def _quantise(v, q):
+    """``v`` rounded to the nearest multiple of ``q`` (unchanged for ``q = 0``)."""
+    return q * math.floor(v / q + 0.5) if q > 0.0 else v
+
+
+@nb.njit(cache=True)
+def _velocity_sample(sens_p, ls, xm, vt, dt):
+    """The sample's velocity measurement ``v_m`` from the encoder reading ``xm`` and the
+    tacho reading ``vt``: source, quantisation, delay. Advances the ring buffers in
+    ``ls`` by one sample; call once per sample."""
+    c = int(ls[L_COUNT])
+    if sens_p[E_VSOURCE] != 0.0:  # encoder difference over the last N (or c) samples
+        nd = int(sens_p[E_NDIFF])
+        j = min(c, nd)
+        v = (xm - ls[B_XM + (c - j) % nd]) / (j * dt) if j > 0 else 0.0
+        ls[B_XM + c % nd] = xm
+    else:
+        v = vt
+    v = _quantise(v, sens_p[E_VQUANT])
+    d = int(sens_p[E_VDELAY])
+    if d > 0:
+        if c == 0:
+            for i in range(d):
+                ls[B_VM + i] = v  # until the delay has filled: the first measurement
+        i = B_VM + c % d
+        vin = v
+        v = ls[i]  # the measurement of d samples ago
+        ls[i] = vin
+    ls[L_COUNT] = c + 1
+    return v
 
 
 @nb.njit(LOOP_SIG, cache=True)
@@ -128,6 +184,13 @@ def run_loop(k0, k1, plant_p, ctrl_p, sens_p, safe_p, refs, u_ff, noise, load_fn
     mode = int(ctrl_p[C_MODE])
     kx = ctrl_p[C_KX]
     have_noise = noise.shape[0] > 0
+    if ls.shape[0] < N_LOOPSTATE or sens_p.shape[0] < N_SENS:
+        raise ValueError("run_loop: loop state or sensor vector too short")
+    nd, vdelay = int(sens_p[E_NDIFF]), int(sens_p[E_VDELAY])
+    if nd < 1 or nd > MAX_DIFF or vdelay < 0 or vdelay > MAX_VDELAY:
+        raise ValueError("run_loop: difference_samples or velocity_delay out of range")
+    held_vm = sens_p[E_VSOURCE] != 0.0 or vdelay > 0  # a loop-rate v_m, held over sub-steps
+    vquant = sens_p[E_VQUANT]
     ntr = comp_tr.shape[0]
     tr = np.zeros(max(ntr, 1))
     inp = np.zeros(N_IN)
@@ -141,7 +204,8 @@ def run_loop(k0, k1, plant_p, ctrl_p, sens_p, safe_p, refs, u_ff, noise, load_fn
         t = k * dt
         scale = drift_scale(plant_p, t)
         nz = noise[k] if have_noise else 0.0
-        xm, vm, vf = _measure(sens_p, st[0], st[1], nz, vf, k == 0, h)
+        xm, vt, vf = _measure(sens_p, st[0], st[1], nz, vf, k == 0, h)
+        vm = _velocity_sample(sens_p, ls, xm, vt, dt)
         vr, xr, ar = refs[0, k], refs[1, k], refs[2, k]
         # PI velocity loop (position mode: a P position loop sets the velocity command)
         if mode == 2:
@@ -155,7 +219,9 @@ def run_loop(k0, k1, plant_p, ctrl_p, sens_p, safe_p, refs, u_ff, noise, load_fn
         for j in range(mult):
             tj = t + j * h
             if j > 0:
-                xm, vm, vf = _measure(sens_p, st[0], st[1], nz, vf, False, h)
+                xm, vt, vf = _measure(sens_p, st[0], st[1], nz, vf, False, h)
+                if not held_vm:
+                    vm = _quantise(vt, vquant)
                 if k + 1 < n:
                     f = j / mult
                     vr = refs[0, k] + f * (refs[0, k + 1] - refs[0, k])
@@ -233,9 +299,22 @@ def pack_controller(ctrl, dt, mode):
 
 
 def pack_sensors(sens, dt):
-    """Sensor vector for the kernel."""
-    return np.array([sens["encoder_resolution"], sens["tacho_gain"], sens["tacho_offset"],
-                     sens["tacho_filter_tau"]])
+    """Sensor vector for the kernel (keys missing from an older configuration: defaults)."""
+    sens = {**{p.name: p.default for p in SENSORS}, **sens}
+    s = np.zeros(N_SENS)
+    s[E_RES], s[E_GAIN], s[E_OFFSET] = (sens["encoder_resolution"], sens["tacho_gain"],
+                                        sens["tacho_offset"])
+    s[E_FTAU], s[E_VQUANT] = sens["tacho_filter_tau"], sens["tacho_quantisation"]
+    s[E_VSOURCE] = VELOCITY_SOURCES[sens["velocity_source"]]
+    s[E_NDIFF], s[E_VDELAY] = sens["difference_samples"], sens["velocity_delay"]
+    return s
+
+
+def new_loop_state(sens=None):
+    """A fresh loop-state vector for :func:`run_loop` (zero integrator, plant at rest, empty
+    sensor buffers); carried from chunk to chunk of one run. Its size fits every sensor
+    configuration, so ``sens`` (a sensors section or packed vector) is not needed."""
+    return np.zeros(N_LOOPSTATE)
 
 
 def pack_load(dist):
@@ -323,7 +402,7 @@ def simulate(cfg, reference=None, comp_state=None, load=None, progress=None, chu
     load_fn, load_p = (builtin_load, pack_load(cfg["disturbances"])) if load is None else load
     out = np.zeros((len(SIGNALS), n))  # signal-major: each signal is a contiguous row
     comp_tr = np.zeros((len(comp.trace), n))
-    ls = np.zeros(N_LOOPSTATE)
+    ls = new_loop_state(sens_p)
     ev = np.zeros(3)
     done = 0
     while done < n:

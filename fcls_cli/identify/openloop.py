@@ -23,7 +23,7 @@ import numpy as np
 from fcls_cli.model import friction
 from fcls_cli.model.plant import N_LOAD, builtin_load, open_loop
 
-STUCK_SAMPLES = 20  # a stuck state lasts this many samples ...
+STUCK_SAMPLES = 10  # a stuck state lasts this many samples ...
 STUCK_COUNTS = 1  # ... within this many encoder counts
 MAX_SLIP_S = 0.2  # a slip window ends when the stick is stuck again, or after this long
 END_PAD = 5  # samples kept after the slip re-sticks
@@ -48,24 +48,27 @@ def _z_at_rest(plant, T):
 
 
 def stuck_mask(x_m, v, resolution, dt):
-    """Samples at the end of a stuck run of ``STUCK_SAMPLES`` (encoder still, v small)."""
+    """Samples that end a stuck run of ``STUCK_SAMPLES``: velocity small, encoder still.
+
+    Small: below 2 % of the run's speed (its 99th percentile) or two counts over the
+    run; still: the encoder spans at most ``STUCK_COUNTS`` counts plus what that speed
+    would travel.
+    """
+    from numpy.lib.stride_tricks import sliding_window_view
+
     n = len(x_m)
     w = STUCK_SAMPLES
     if n <= w:
         return np.zeros(n, bool)
-    from numpy.lib.stride_tricks import sliding_window_view
-
+    vmax = float(np.quantile(np.abs(v), 0.99)) or 1.0
+    vthr = max(0.02 * vmax, 2.0 * resolution / (w * dt))
+    slow = np.abs(v) < vthr
+    slow_run = np.convolve(slow.astype(float), np.ones(w), mode="full")[:n] >= w - 0.5
     win = sliding_window_view(np.asarray(x_m, float), w)
     span = win.max(axis=1) - win.min(axis=1)
-    band = STUCK_COUNTS * resolution if resolution > 0 else 0.0
-    vmax = float(np.quantile(np.abs(v), 0.99)) or 1.0
-    slow = np.abs(v) < max(0.02 * vmax, 2.0 * band / (w * dt))
     still = np.zeros(n, bool)
-    still[w - 1:] = span <= band + 1e-12 * max(float(np.max(np.abs(x_m))), 1.0)
-    if resolution <= 0:  # an ideal encoder: still is slow for the whole run
-        sl = np.convolve(slow.astype(float), np.ones(w), mode="full")[:n]
-        still = sl >= w - 0.5
-    return still & slow
+    still[w - 1:] = span <= STUCK_COUNTS * resolution + vthr * w * dt
+    return slow_run & still
 
 
 class OpenLoopSlips:
@@ -103,14 +106,21 @@ class OpenLoopSlips:
             raise ValueError(f"only {len(self.items)} slips from a stuck state (need "
                              f"{MIN_SLIPS})")
         self.windows = [(k0, k1) for _, k0, k1 in self.items]
-        travel = np.concatenate([e.log.signals["x_m"][a:b] - e.log.signals["x_m"][a]
-                                 for e, a, b in self.items])
-        self.scale = max(float(np.mean(travel ** 2)), 1e-30)
-        self.by_position = True
+        # a clean velocity sensor: compare velocity (sharper); else the encoder position
+        self.by_position = any(e.noisy for e, _, _ in self.items)
+        if self.by_position:
+            ref = [e.log.signals["x_m"][a:b] - e.log.signals["x_m"][a] for e, a, b in self.items]
+        else:
+            ref = [e.v[a:b] for e, a, b in self.items]
+        self.scale = max(float(np.mean(np.concatenate(ref) ** 2)), 1e-30)
         self._lp = np.zeros(N_LOAD)
 
     def errors(self, plant):
-        """Mean squared position error per slip, relative to the slips' mean square travel."""
+        """Mean squared error per slip, relative to the slips' mean square.
+
+        In velocity (the smoothed estimate) where every run's velocity sensor is clean,
+        else in encoder position (relative to the slips' mean square travel).
+        """
         p = _pack(plant)
         out = np.empty(len(self.items))
         for i, (e, k0, k1) in enumerate(self.items):
@@ -120,7 +130,7 @@ class OpenLoopSlips:
             st = np.array([s["x_m"][k0], 0.0, _z_at_rest(plant, self.km * s["u"][k0 - 1]), 0.0])
             sim = np.zeros((k1 - k0, 3))
             open_loop(p, u, dt, builtin_load, self._lp, st, sim)
-            err = sim[:, 0] - s["x_m"][k0:k1]
+            err = (sim[:, 0] - s["x_m"][k0:k1]) if self.by_position else (sim[:, 1] - e.v[k0:k1])
             out[i] = float(np.mean(err * err)) if np.all(np.isfinite(err)) else np.inf
         return out / self.scale
 

@@ -143,7 +143,8 @@ def load_experiments(paths, forced=None):
             elif cfg_name in EXPERIMENTS:
                 ex.name, ex.how = cfg_name, "config"
             else:
-                ex.name, why = recognise(run.signals["u"], ex.v, run.signals["x_m"])
+                ex.name, why = recognise(run.signals["u"], ex.v, run.signals["x_m"],
+                                         1.0 / float(run.attrs["sample_rate_hz"]))
                 ex.how = f"recognised: {why}"
                 notes.append(f"{label}: taken as {ex.name} ({why}; give --experiment to "
                              "choose)")

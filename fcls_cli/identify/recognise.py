@@ -7,8 +7,9 @@ dimensionless or in the log's own scale, so any controller and profile qualifies
   ``PRESLIDING_V`` and the position spans less than ``PRESLIDING_SPAN``;
 - ``exp_torque`` (gross sliding): at least ``GROSS_FRACTION`` of the samples move
   faster than ``GROSS_V`` and both directions reach it;
-- ``torque_ramps`` (breakaway): the torque comes in separate ramps (``|u|`` on and
-  off), each starting from a stuck stick;
+- ``torque_ramps`` (breakaway): the torque comes in separate ramps, each starting
+  from a stuck stick, with the torque off (``|u|`` below 1 % of its peak) for at least
+  ``OFF_S`` between them (a closed loop's torque crosses zero, it does not rest there);
 - ``cosine_position`` (low velocity): everything else that moves, slowly.
 """
 
@@ -23,9 +24,10 @@ PRESLIDING_SPAN = 2e-3  # rad
 GROSS_V = 1.0  # rad/s
 GROSS_FRACTION = 0.25
 RAMPS_MIN = 3
+OFF_S = 0.05  # s
 
 
-def recognise(u, v, x_m):
+def recognise(u, v, x_m, dt=1e-3):
     """``(experiment, reason)`` for one run from its torque, velocity and position."""
     av = np.abs(v)
     span = float(np.ptp(x_m))
@@ -41,9 +43,11 @@ def recognise(u, v, x_m):
                               "rad/s, both directions")
     segs = ramp_segments(u)
     if len(segs) >= RAMPS_MIN:
+        gaps = [b[0] - a[1] for a, b in zip(segs[:-1], segs[1:], strict=True)]
+        off = sum(g * dt >= OFF_S for g in gaps)
         quiet = [s for s in segs if np.all(av[s[0]:s[0] + 5] < 0.05 * max(vmax, 1e-9))]
-        if len(quiet) >= RAMPS_MIN:
+        if len(quiet) >= RAMPS_MIN and off >= RAMPS_MIN - 1:
             return "torque_ramps", (f"{len(segs)} separate torque ramps, "
-                                    f"{len(quiet)} starting from rest")
+                                    f"{len(quiet)} starting from rest, the torque off between")
     return "cosine_position", (f"slow motion (|v| up to {vmax:.2g} rad/s, "
                                f"{frac:.0%} above {GROSS_V:g} rad/s): low-velocity tracking")

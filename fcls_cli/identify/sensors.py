@@ -8,10 +8,11 @@ said so:
 - velocity from encoder differences: ``v_m[k] = (x_m[k-d] - x_m[k-d-N]) / (N dt)``
   matched exactly for some ``N`` and delay ``d``;
 - tacho quantisation: the velocity values lie on a grid;
-- tacho delay: the lag that best aligns ``v_m`` with the encoder's own velocity (a
-  Savitzky-Golay derivative of ``x_m``);
-- tacho noise: the robust spread (1.4826 MAD) of ``v_m`` about that velocity, not of
-  sample-to-sample differences (which include the true acceleration).
+- tacho delay: the lag that best aligns ``v_m`` with the encoder's own velocity (the
+  central difference ``(x_m[k+1] - x_m[k-1]) / (2 dt)``), where it beats no lag clearly;
+- tacho noise: the robust spread (1.4826 MAD) of ``v_m`` about that velocity, less the
+  central difference's own quantisation variance ``q^2 / (24 dt^2)`` — not the spread
+  of sample-to-sample differences, which include the true acceleration.
 """
 
 from __future__ import annotations
@@ -20,11 +21,10 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.signal import savgol_filter
 
 MAX_DIFF_SAMPLES = 10
 MAX_DELAY = 10
-SG_WINDOW_S = 0.015  # s: the encoder-velocity reference's Savitzky-Golay window
+DELAY_GAIN = 0.8  # a lag is taken only if its error is below this fraction of no lag's
 NOISE_FLOOR = 1e-5  # rad/s: the smallest tacho noise assumed (keeps the smoother honest)
 
 
@@ -144,36 +144,44 @@ def infer_quantisation(v_m):
     return infer_resolution(u)
 
 
-def encoder_velocity(x_m, dt, window_s=SG_WINDOW_S):
-    """The encoder's own velocity: a quadratic Savitzky-Golay derivative of ``x_m``."""
-    w = max(5, int(round(window_s / dt)) | 1)
-    if len(x_m) <= w:
-        return np.gradient(np.asarray(x_m, float), dt)
-    return savgol_filter(np.asarray(x_m, float), w, 2, deriv=1, delta=dt)
+def encoder_velocity(x_m, dt):
+    """The encoder's own velocity: the central difference (one-sided at the ends).
+
+    Its truncation error is ``jerk dt^2 / 6`` (negligible at 1 kHz); its quantisation
+    noise has variance ``q^2 / (24 dt^2)`` for a resolution ``q``.
+    """
+    return np.gradient(np.asarray(x_m, float), dt)
 
 
 def infer_delay(v_m, v_enc, max_delay=MAX_DELAY):
-    """Samples by which ``v_m`` lags ``v_enc`` (least squares over integer lags)."""
+    """Samples by which ``v_m`` lags ``v_enc`` (least squares over integer lags).
+
+    A lag counts only where it lowers the mean squared misfit below ``DELAY_GAIN``
+    times that of no lag (on a log without motion every lag fits alike).
+    """
     v, ve = np.asarray(v_m, float), np.asarray(v_enc, float)
     n = len(v)
     if n < 10 * (max_delay + 1):
         return 0
-    best, best_err = 0, math.inf
     m = n - max_delay
-    for d in range(max_delay + 1):
-        err = float(np.mean((v[d:d + m] - ve[:m]) ** 2))
-        if err < best_err * (1.0 - 1e-9):
-            best, best_err = d, err
-    return best
+    errs = [float(np.mean((v[d:d + m] - ve[:m]) ** 2)) for d in range(max_delay + 1)]
+    best = int(np.argmin(errs))
+    return best if errs[best] < DELAY_GAIN * errs[0] else 0
 
 
-def infer_noise(v_m, v_enc, delay):
-    """Robust std of the tacho about the encoder velocity, after the delay."""
+def infer_noise(v_m, v_enc, delay, resolution=0.0, dt=1e-3):
+    """Robust std of the tacho about the encoder velocity, after the delay.
+
+    The central difference's own quantisation variance ``q^2 / (24 dt^2)`` is taken
+    off (what is left is at least zero).
+    """
     v, ve = np.asarray(v_m, float), np.asarray(v_enc, float)
     m = len(v) - delay
     r = v[delay:delay + m] - ve[:m]
     r = r - np.median(r)
-    return float(1.4826 * np.median(np.abs(r)))
+    robust = float(1.4826 * np.median(np.abs(r)))
+    own = resolution * resolution / (24.0 * dt * dt)
+    return math.sqrt(max(robust * robust - own, 0.0))
 
 
 # ------------------------------------------------------------------ the description
@@ -236,7 +244,7 @@ def describe(log):
     else:
         if v_enc is None:
             v_enc = encoder_velocity(s["x_m"], dt)
-        noise = infer_noise(s["v_m"], v_enc, out.delay)
+        noise = infer_noise(s["v_m"], v_enc, out.delay, out.resolution, dt)
         # what a quantiser alone explains is not noise
         out.tacho_noise = math.sqrt(max(noise ** 2 - out.quantisation ** 2 / 12.0, 0.0))
         out.sources["tacho_noise"] = "inferred"
