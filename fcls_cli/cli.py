@@ -76,6 +76,14 @@ class Verbosity:
         if self.level >= 0:
             click.echo(message)
 
+    def note(self, message):
+        if self.level >= 0:
+            click.echo(message, err=True)
+
+    def warn(self, message):
+        if self.level >= 0:
+            click.echo(f"warning: {message}", err=True)
+
     def debug(self, message):
         if self.level >= 2:
             click.echo(message, err=True)
@@ -189,6 +197,8 @@ Examples:
   fcls compensate rig.h5 --params params.toml -o replay/ --compensator coulomb \\
       --compensator "coulomb-all=coulomb:tanh_gain=4,margin=4,two_directions=true"
   fcls compensate rig.h5 --params params.toml --open-loop --compensator coulomb -o est/
+  fcls compensate runs.h5 --params params.toml --run 2 --set controller.K=0.005 \
+      --set controller.tau_I=0.01 --period 2.6 -o replay2/
 """
 
 
@@ -209,17 +219,29 @@ Examples:
               help="Start learning compensators from the weights saved in this log.")
 @click.option("--open-loop", is_flag=True,
               help="Run each compensator on the logged signals, with no plant.")
+@click.option("--period", type=float, default=None, metavar="S",
+              help="Reference period in s (default: detected from v_ref, or a simulation "
+                   "log's generator).")
+@click.option("--run", "run", type=int, default=None, metavar="N",
+              help="Which run of a log holding several (1-based).")
 @click.option("--force", is_flag=True, help="Overwrite existing replay logs.")
 @click.pass_obj
 def compensate(v, log, out_dir, specs, params_file, sets, train_periods, weights, open_loop,
-               force):
-    """Replay a log offline at 1 kHz through each compensator (same PI, reference, plant)."""
+               period, run, force):
+    """Replay a log offline at 1 kHz through each compensator (same PI, reference, plant).
+
+    A rig log must state its PI settings (controller.K, tau_I, anti_windup, u_min,
+    u_max) or get them with --set controller.KEY=VALUE.
+    """
     from fcls_cli import replay
 
     variants = [replay.parse_variant(s) for s in specs] or None
     periods = replay.DEFAULT_TRAIN_PERIODS if train_periods is None else train_periods
     outcomes = replay.compensate(log, out_dir, variants, params_file, sets, periods, weights,
-                                 open_loop, force)
+                                 open_loop, force, period=period, run=run)
+    if v.level >= 0:
+        for note in getattr(outcomes, "notes", []):
+            click.echo(f"note: {note}", err=True)
     base = next((o.median_bump for o in outcomes if o.label == "none"), None)
     for o in outcomes:
         line = f"{o.label:<16} {o.path}"
@@ -232,6 +254,8 @@ def compensate(v, log, out_dir, specs, params_file, sets, train_periods, weights
         for ev in o.events:
             line += f"  [{ev['reason']} at t = {ev['t']:.3f} s]"
         v.result(line)
+    for label, reason in getattr(outcomes, "not_run", {}).items():
+        v.result(f"{label:<16} not run: {reason}")
 
 
 EPILOG_REPORT = """\b
@@ -295,6 +319,8 @@ def report(v, logs, out, json_path, csv_path, baseline, title, thesis, pre, post
             if e.diverged:
                 line += f"  {e.diverged}"
             v.result(line)
+        for label, reason in getattr(sc, "not_run", {}).items():
+            v.result(f"  [{sc.index}] {label:<16} not run: {reason}")
 
 
 EPILOG_IDENTIFY = """\b
@@ -311,9 +337,10 @@ Examples:
               help="The parameter file (TOML; its [plant] table is --params for other commands).")
 @click.option("--report", "report_path", type=click.Path(dir_okay=False),
               help="Also write an HTML report of the fits.")
-@click.option("--experiment", default=None,
-              help="Experiment of a log whose config does not say: exp_torque, torque_ramps, "
-                   "cosine_position, presliding.")
+@click.option("--experiment", "experiments", multiple=True, metavar="NAME",
+              help="The experiment of the logs (once: every log; repeated: each log in order): "
+                   "exp_torque, torque_ramps, cosine_position, presliding. Without it the "
+                   "log's config says, or it is recognised from the signals (and printed).")
 @click.option("--assume", "assumptions", multiple=True, metavar="KEY=VALUE",
               help="A value the data cannot determine (recorded as assumed).")
 @click.option("--v-min", type=float, default=0.5, show_default=True,
@@ -324,13 +351,18 @@ Examples:
               help="Damping for sigma1 = 2 zeta sqrt(sigma0 J) - sigma2.")
 @click.option("--force", is_flag=True, help="Overwrite existing outputs.")
 @click.pass_obj
-def identify(v, logs, out, report_path, experiment, assumptions, v_min, forgetting, zeta, force):
+def identify(v, logs, out, report_path, experiments, assumptions, v_min, forgetting, zeta,
+             force):
     """Identify the stick's LuGre friction from identification experiments (thesis §3.1)."""
     from fcls_cli.identify import run as idrun
 
     command = " ".join(["fcls", *sys.argv[1:]]) if sys.argv else "fcls identify"
-    result = idrun.run_identify(logs, out, report_path, experiment, assumptions, v_min,
-                                forgetting, zeta, force, command)
+    result = idrun.run_identify(logs, out, report_path, list(experiments) or None, assumptions,
+                                v_min, forgetting, zeta, force, command)
+    for note in result.notes:
+        v.note(note)
+    for warning in result.warnings:
+        v.warn(warning)
     for name, e in result.estimates.items():
         std = f" ± {e.std:.2g}" if e.std is not None else ""
         caveat = f" ({e.caveat})" if e.caveat else ""
@@ -351,34 +383,51 @@ Examples:
   fcls import run.mat --columns t=time,x_m=pos,v_m=tacho,u=current \\
       --calibration x_m=1.32e-5,22610 --calibration v_m=-4.226288,-0.0022 -o run.h5
   fcls import export.txt --mapping rig_mapping.toml --experiment torque_ramps -o ramps.h5
+  fcls import a.csv b.csv c.csv --mapping rig_mapping.toml --set sensors.tacho_noise=0.05 \\
+      -o runs.h5                                  # one log, three runs
+  fcls import a.csv b.csv c.csv --mapping rig_mapping.toml -o logs/   # logs/a.h5, ...
 """
 
 
 @main.command("import", epilog=EPILOG_IMPORT)
 @verbosity_options
-@click.argument("file", type=click.Path(dir_okay=False))
-@click.option("-o", "--output", "out", required=True, type=click.Path(dir_okay=False),
-              help="The log to write.")
+@click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.option("-o", "--output", "out", required=True, type=click.Path(),
+              help="The log to write (several files: one log, one run per file); or a "
+                   "directory (existing, or ending in /): one log per file, STEM.h5.")
 @click.option("--columns", default=None, metavar="SIG,SIG,... | SIG=COL,...",
               help="Column map: signals in column order, or SIGNAL=NAME/INDEX pairs.")
 @click.option("--mapping", type=click.Path(dir_okay=False),
-              help="TOML with [columns], [calibration.SIGNAL] gain/offset, [import] rate_hz.")
+              help="TOML with [columns], [calibration.SIGNAL] gain/offset, [import] rate_hz, "
+                   "and the rig's [sensors], [plant], [controller], [run] keys.")
 @click.option("--calibration", multiple=True, metavar="SIGNAL=GAIN,OFFSET",
               help="SI = GAIN * (raw - OFFSET) for one signal (repeatable).")
-@click.option("--rate", type=float, default=None, help="Sample rate (Hz) if there is no t.")
-@click.option("--experiment", default=None, help="The identification experiment it holds.")
+@click.option("--set", "sets", multiple=True, metavar="SECTION.KEY=VALUE",
+              help="State one rig key: sensors, plant, controller or run (repeatable; "
+                   "overrides the mapping; see `fcls keys`).")
+@click.option("--rate", type=float, default=None,
+              help="Sample rate (Hz): used if there is no t, checked against t if there is.")
+@click.option("--experiment", default=None,
+              help="The identification experiment the files hold: exp_torque, torque_ramps, "
+                   "cosine_position, presliding.")
 @click.option("--title", default="", help="Free text stored in the log.")
 @click.option("--force", is_flag=True, help="Overwrite an existing output.")
 @click.pass_obj
-def import_(v, file, out, columns, mapping, calibration, rate, experiment, title, force):
-    """Import a rig export (CSV/whitespace text or MATLAB .mat) as a log, SI at the shaft."""
+def import_(v, files, out, columns, mapping, calibration, sets, rate, experiment, title, force):
+    """Import rig exports (CSV/whitespace text or MATLAB .mat) as logs, SI at the shaft.
+
+    Several FILES make one log with one run per file, or with a directory as -o one
+    log per file. Nothing is written unless every file is valid.
+    """
     from fcls_cli import importers
 
-    log = importers.import_file(file, out, importers.parse_columns(columns) if columns else None,
-                                importers.parse_calibration(calibration), rate, mapping,
-                                experiment, title, force)
-    v.result(f"wrote {out}: {log.n} samples at {log.attrs['sample_rate_hz']:g} Hz, signals "
-             f"{', '.join(log.signals)}")
+    written = importers.import_files(
+        files, out, importers.parse_columns(columns) if columns else None,
+        importers.parse_calibration(calibration), rate, mapping, experiment, title, force, sets)
+    for path, log in written:
+        runs = len(log.run_slices())
+        v.result(f"wrote {path}: {log.n} samples at {log.attrs['sample_rate_hz']:g} Hz"
+                 f"{f' in {runs} runs' if runs > 1 else ''}, signals {', '.join(log.signals)}")
 
 
 @main.command()
@@ -407,6 +456,11 @@ def info(v, log, as_json):
     click.echo(f"compensator:  {s['compensator']}")
     click.echo(f"samples:      {s['samples']} at {s['sample_rate_hz']:g} Hz "
                f"({s['duration_s']:.3f} s)")
+    click.echo(f"runs:         {s['runs']}")
+    if s["runs"] > 1:
+        for r in s["run_table"]:
+            src = f"  {r['file']} (t0 = {r['t0']:g} s)" if "file" in r else ""
+            click.echo(f"  run {r['run']:<3} samples {r['start']}:{r['stop']}{src}")
     if s["parent"]:
         click.echo(f"parent:       {s['parent']}")
     click.echo("signals:")

@@ -279,13 +279,100 @@ class Presliding(Reference):
 EXPERIMENTS = ("exp_torque", "torque_ramps", "cosine_position", "presliding")
 
 
+MIN_PERIOD_SAMPLES = 20  # a shorter "period" is noise, not motion
+MIN_PERIODS = 2  # whole periods a log must hold for its period to count
+MIN_CORRELATION = 0.5  # normalised autocorrelation at the period
+
+
+def detect_period(v, dt, min_samples=MIN_PERIOD_SAMPLES, min_periods=MIN_PERIODS,
+                  min_correlation=MIN_CORRELATION):
+    """Motion period of ``v`` from its autocorrelation: ``(period in s, None)`` or
+    ``(None, reason)``.
+
+    The signal is detrended (a tilted reference) and correlated with itself
+    shifted by each lag (Pearson, over the overlap); the period is the first lag
+    after that correlation has gone negative at which it comes back to within 10 %
+    of its highest value, refined on the furthest multiple of it the log holds and
+    by a parabola through the peak. White noise only touches lag 0, so it cannot
+    make a short period. The log must hold ``min_periods`` whole periods of at
+    least ``min_samples`` samples each, and the correlation at the period must
+    reach ``min_correlation``.
+    """
+    v = np.asarray(v, dtype=float)
+    n = len(v)
+    if n < min_periods * min_samples:
+        return None, f"{n} samples are too few for {min_periods} periods of " \
+                     f"{min_samples} samples"
+    k = np.arange(n, dtype=float)
+    x = v - np.polyval(np.polyfit(k, v, 1), k)
+    scale = max(float(np.max(np.abs(v))), 1e-300)
+    if not np.any(np.abs(x) > 1e-9 * scale) or float(np.max(np.abs(v))) == 0.0:
+        return None, "v_ref is constant (or a ramp): it has no period"
+    ac = _lag_correlation(x)
+    max_lag = n // min_periods
+    neg = np.flatnonzero(ac[1:max_lag + 1] < 0.0)
+    if not len(neg):
+        return None, (f"v_ref does not repeat within {max_lag * dt:g} s (half the log): "
+                      f"the log holds fewer than {min_periods} periods")
+    start = int(neg[0]) + 1
+    seg = ac[start:max_lag + 1]
+    top = float(np.max(seg))
+    if top < min_correlation:
+        return None, (f"v_ref is not periodic with a period of at most {max_lag * dt:g} s "
+                      f"({min_periods} in the log): its autocorrelation reaches only "
+                      f"{round(top, 2) + 0.0:.2f} there, needs {min_correlation:g}")
+    i = start + int(np.flatnonzero(seg >= 0.9 * top)[0])
+    below = np.flatnonzero(ac[i:max_lag + 1] < 0.5 * top)
+    j = i + (int(below[0]) if len(below) else max_lag + 1 - i)
+    lag = _peak(ac, i + int(np.argmax(ac[i:j])))
+    # the furthest multiple of the period the log holds gives the finest estimate
+    m = int(max_lag // lag)
+    if m >= 2:
+        lo, hi = int(m * lag - lag / 4), min(int(m * lag + lag / 4) + 1, n - 1)
+        if hi > lo and float(np.max(ac[lo:hi])) >= min_correlation:
+            lag = _peak(ac, lo + int(np.argmax(ac[lo:hi]))) / m
+    if lag < min_samples:
+        return None, (f"v_ref repeats every {lag:.3g} samples, below the {min_samples} a motion "
+                      "period needs (noise?)")
+    if n < min_periods * lag:
+        return None, (f"the log holds fewer than {min_periods} whole periods of v_ref "
+                      f"({lag * dt:.4g} s)")
+    return float(lag * dt), None
+
+
+def _lag_correlation(x):
+    """Pearson correlation of ``x[:n-L]`` with ``x[L:]`` for every lag ``L`` (by FFT)."""
+    n = len(x)
+    k = np.arange(n)
+    nfft = 1 << int(2 * n - 1).bit_length()
+    f = np.fft.rfft(x, nfft)
+    sab = np.fft.irfft(f * np.conj(f), nfft)[:n]
+    c1 = np.concatenate([[0.0], np.cumsum(x)])
+    c2 = np.concatenate([[0.0], np.cumsum(x * x)])
+    m = (n - k).astype(float)
+    sa, saa = c1[n - k], c2[n - k]  # the head x[:n-L]
+    sb, sbb = c1[n] - c1[k], c2[n] - c2[k]  # the tail x[L:]
+    cov = sab / m - sa * sb / m ** 2
+    var = np.maximum(saa / m - (sa / m) ** 2, 0.0) * np.maximum(sbb / m - (sb / m) ** 2, 0.0)
+    out = np.zeros(n)
+    ok = var > 1e-24 * max(float(c2[n]) / n, 1e-300) ** 2
+    out[ok] = cov[ok] / np.sqrt(var[ok])
+    return out
+
+
+def _peak(y, i):
+    """Sub-sample position of the maximum at ``i`` (parabola through three samples)."""
+    if 0 < i < len(y) - 1:
+        a, b, c = y[i - 1], y[i], y[i + 1]
+        den = a - 2.0 * b + c
+        if den < 0.0:
+            return i + 0.5 * (a - c) / den
+    return float(i)
+
+
 def estimate_period(v, dt):
-    """Motion period from the sign changes of ``v`` (median of two half periods), or None."""
-    s = np.signbit(v)
-    idx = np.flatnonzero(s[1:] != s[:-1])
-    if len(idx) < 3:
-        return None
-    return float(2.0 * np.median(np.diff(idx)) * dt)
+    """Motion period of ``v`` in s, or None (see :func:`detect_period`)."""
+    return detect_period(v, dt)[0]
 
 
 REFERENCES: dict[str, Reference] = {r.name: r for r in (

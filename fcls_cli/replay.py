@@ -4,6 +4,14 @@ Every replay runs the same PI settings and the log's own reference samples
 through one plant: the identified one (``--params``) or, for a simulation log,
 the plant the log was run with. So the compensators are compared fairly: only
 the compensator differs between the replay logs.
+
+A rig log states only what the rig's description says: its PI settings come from
+the log's ``[controller]`` or ``--set controller.KEY=VALUE`` (never a preset's),
+its stated sensors are used and the others are ideal, and every value assumed is
+recorded in the replay log's ``config["replay"]``. Learning compensators train on
+the log's own ``v_ref`` (whole periods, tiled), with the period detected from it or
+given (``--period``); a learning compensator that cannot run or learns nothing is
+reported "not run" (an error if it was asked for by name), never a silent zero.
 """
 
 from __future__ import annotations
@@ -22,7 +30,10 @@ from fcls_cli import interrupt
 from fcls_cli import log as logmod
 from fcls_cli.compensators import COMPENSATORS
 from fcls_cli.config import (
+    CONTROLLER,
+    DISTURBANCES,
     SECTIONS,
+    SENSORS,
     ConfigBuilder,
     build_section_named,
     check_plant,
@@ -31,10 +42,20 @@ from fcls_cli.config import (
 from fcls_cli.errors import DataError, UsageError
 from fcls_cli.loop import estimate_open_loop, simulate
 from fcls_cli.metrics import median_bump
-from fcls_cli.references import REFERENCES, ReferenceSignals, integrate
+from fcls_cli.references import (
+    MIN_PERIOD_SAMPLES,
+    REFERENCES,
+    ReferenceSignals,
+    detect_period,
+    integrate,
+)
 from fcls_cli.schema import apply_values
 
 DEFAULT_TRAIN_PERIODS = 150
+# controller keys a rig log (or --set) must state: they define the loop being replayed
+PI_REQUIRED = ("K", "tau_I", "anti_windup", "u_min", "u_max")
+# controller keys that may default (with a printed note): the plain PI, no delay
+PI_ASSUMABLE = ("tame_I", "delay")
 
 
 @dataclass
@@ -83,15 +104,41 @@ def default_variants():
     return [Variant(name, name, {}) for name in COMPENSATORS]
 
 
-def base_config(log, params_file=None, sets=()):
-    """The replay configuration: the log's PI and sensors, the given or logged plant."""
+def is_rig(log):
+    """Whether ``log`` is a rig import (its config states only what the rig said)."""
+    return log.attrs.get("source") == "rig"
+
+
+def _set_keys(sets, section):
+    """The keys of ``section`` given by ``--set SECTION.KEY=VALUE``."""
+    out = set()
+    for s in sets:
+        lhs = s.partition("=")[0].strip()
+        sec, _, key = lhs.partition(".")
+        if sec == section:
+            out.add(key.strip())
+    return out
+
+
+def base_config(log, params_file=None, sets=(), require_pi=True):
+    """The replay configuration: the log's PI and sensors, the given or logged plant.
+
+    A simulation log's sections overlay the defaults (``fcls2001``). A rig log must
+    state its PI settings (``PI_REQUIRED``, from its ``[controller]`` or ``--set``;
+    ``require_pi=False`` for open-loop estimation, which runs no PI): the rest of
+    ``[controller]``, its unstated sensors (ideal) and disturbances (none) are
+    assumed and listed in ``cfg["replay"]["assumed"]``.
+    """
     where = str(log.path)
     cfg = default_config()
     logged = log.config or {}
+    rig = is_rig(log)
+    stated = {}
     for section, params in SECTIONS.items():
         values = logged.get(section)
         if isinstance(values, dict):
             known = {k: v for k, v in values.items() if k in {p.name for p in params}}
+            stated[section] = set(known)
             try:
                 apply_values(section, cfg[section], known, params, where)
             except UsageError as exc:
@@ -106,9 +153,26 @@ def base_config(log, params_file=None, sets=()):
         for key in ("Fc_pos", "Fc_neg", "Fs_pos", "Fs_neg", "vs_pos", "vs_neg", "sigma2_pos",
                     "sigma2_neg"):
             cfg["plant"][key] = b.cfg["plant"].get(key)
-    elif log.attrs.get("source") == "rig" or "plant" not in logged:
+    elif rig or "plant" not in logged:
         raise UsageError(f"{where}: a rig log has no plant; run `fcls identify` and pass "
                          "--params PARAMS.toml")
+    assumed = {}
+    if rig:
+        given = {sec: stated.get(sec, set()) | _set_keys(sets, sec)
+                 for sec in ("controller", "sensors", "disturbances")}
+        missing = [k for k in PI_REQUIRED if k not in given["controller"]]
+        if missing and require_pi:
+            keys = ", ".join(f"controller.{k}" for k in missing)
+            raise UsageError(f"{where}: the log does not state the rig's PI settings {keys}: "
+                             f"give them with --set controller.{missing[0]}=... or in the "
+                             "import mapping's [controller]")
+        for sec, params in (("controller", CONTROLLER), ("sensors", SENSORS),
+                            ("disturbances", DISTURBANCES)):
+            if sec == "controller" and not require_pi:
+                continue  # open-loop estimation runs no PI
+            for p in params:
+                if p.name not in given[sec]:
+                    assumed[f"{sec}.{p.name}"] = cfg[sec][p.name]
     try:
         check_plant(cfg["plant"])
     except UsageError as exc:
@@ -122,33 +186,169 @@ def base_config(log, params_file=None, sets=()):
         section = s.split(".", 1)[0]
         if section in SECTIONS:
             b.set(s)
+    replay = {"parent": {"path": str(log.path), "source": log.attrs.get("source", "")}}
+    if params_file is not None:
+        replay["params"] = {"path": str(params_file), "sha256": logmod.sha256(params_file)}
+    if rig:
+        replay["assumed"] = assumed
+    b.cfg["replay"] = replay
     return b.cfg
 
 
-def log_reference(log):
-    """The log's reference samples as ReferenceSignals (x_ref, a_ref derived if absent)."""
+def assumed_notes(cfg, where):
+    """Printed notes on what a rig log's replay assumed (``cfg["replay"]["assumed"]``)."""
+    assumed = (cfg.get("replay") or {}).get("assumed") or {}
+    notes = []
+    pi = [f"controller.{k} = {_show(assumed[f'controller.{k}'])}" for k in PI_ASSUMABLE
+          if f"controller.{k}" in assumed]
+    if pi:
+        notes.append(f"{where}: the log does not state {', '.join(pi)}: assumed (plain PI, no "
+                     "delay); give them with --set controller.KEY=VALUE")
+    ideal = [k.split(".", 1)[1] for k in assumed if k.startswith("sensors.")]
+    if ideal and len(ideal) == len(SENSORS):
+        notes.append(f"{where}: the log states no sensors: all ideal")
+    elif ideal:
+        notes.append(f"{where}: sensors not stated by the log are ideal: {', '.join(ideal)}")
+    if "signals.u_fb" in assumed:
+        notes.append(f"{where}: the log has no u_fb: the compensators learn from "
+                     f"{assumed['signals.u_fb']}")
+    return notes
+
+
+def _show(value):
+    if isinstance(value, bool):
+        return str(value).lower()
+    return f"{value:g}" if isinstance(value, int | float) else str(value)
+
+
+def select_run(log, run=None):
+    """``(log of the chosen run, run number or None, number of runs)``.
+
+    A log holding several runs (``Log.runs``) needs ``run`` (1-based); a log of one
+    run takes ``run`` None or 1.
+    """
+    runs = getattr(log, "runs", None)
+    n_runs = len(runs) if runs else 1
+    where = log.path
+    if run is not None and run < 1:
+        raise UsageError(f"--run {run}: runs are numbered from 1")
+    if n_runs > 1 and run is None:
+        raise UsageError(f"{where}: the log holds {n_runs} runs; choose one with --run N "
+                         f"(1 to {n_runs})")
+    if run is not None and run > n_runs:
+        raise UsageError(f"{where}: --run {run}: the log holds {n_runs} "
+                         f"run{'s' if n_runs != 1 else ''}")
+    if n_runs == 1:
+        return log, run, n_runs
+    split = getattr(log, "split_runs", None)
+    sub = split()[run - 1] if callable(split) else _slice_run(log, runs[run - 1])
+    sub.path = log.path
+    return sub, run, n_runs
+
+
+def _slice_run(log, spec):
+    """One run of ``log`` given as ``(start, stop)``, a slice, or a mapping/object with
+    ``start`` and ``stop`` sample indices."""
+    if isinstance(spec, slice):
+        sl = spec
+    elif isinstance(spec, dict):
+        sl = slice(int(spec["start"]), int(spec["stop"]))
+    elif hasattr(spec, "start") and hasattr(spec, "stop"):
+        sl = slice(int(spec.start), int(spec.stop))
+    else:
+        a, b = spec
+        sl = slice(int(a), int(b))
+    sig = {k: np.asarray(v)[sl] for k, v in log.signals.items()}
+    return logmod.Log(attrs=dict(log.attrs), signals=sig, units=dict(log.units),
+                      config=log.config, path=log.path)
+
+
+def log_reference(log, period=None):
+    """The log's reference samples as ReferenceSignals (x_ref, a_ref derived if absent),
+    with ``period`` as its period."""
     log.require(["v_ref"], "to replay the reference")
-    return REFERENCES["log"].build({}, log.signals["t"], log.signals)
+    s = log.signals
+    dt = 1.0 / float(log.attrs["sample_rate_hz"])
+    v = np.asarray(s["v_ref"], dtype=float)
+    x = np.asarray(s["x_ref"], float) if "x_ref" in s else integrate(v, dt)
+    a = np.asarray(s["a_ref"], float) if "a_ref" in s else np.gradient(v, dt)
+    return ReferenceSignals(v, x, a, np.zeros_like(v), "velocity", period)
+
+
+def replay_period(log, stated=None):
+    """``(period in s or None, where it came from, why there is none)``.
+
+    ``stated`` (``--period``) wins; a simulation log whose reference is a periodic
+    generator has that generator's exact period; otherwise the period is detected
+    from ``v_ref`` (:func:`fcls_cli.references.detect_period`).
+    """
+    dt = 1.0 / float(log.attrs["sample_rate_hz"])
+    if stated is not None:
+        if not (math.isfinite(stated) and stated > 0.0):
+            raise UsageError(f"--period {stated!r}: must be a positive number of seconds")
+        if stated / dt < MIN_PERIOD_SAMPLES:
+            raise UsageError(f"--period {stated:g}: shorter than {MIN_PERIOD_SAMPLES} samples "
+                             f"at {1.0 / dt:g} Hz")
+        if stated > log.duration:
+            raise UsageError(f"--period {stated:g}: longer than the log ({log.duration:g} s)")
+        return float(stated), "--period", None
+    gen = _generator(log)
+    if gen is not None:
+        gen_ref, values = gen
+        p = gen_ref.build(values, np.arange(2) * dt).period
+        if p:
+            return float(p), f"the log's {gen_ref.name} generator", None
+    if "v_ref" not in log.signals:
+        return None, "", "the log has no v_ref"
+    p, reason = detect_period(log.signals["v_ref"], dt)
+    return p, "detected from v_ref", reason
+
+
+def _generator(log):
+    """``(reference generator, its values)`` of a simulation log, or None.
+
+    A rig log's ``reference.name`` is an identification experiment or ``log``, never
+    a generator with the logged settings, so it has none.
+    """
+    if is_rig(log):
+        return None
+    logged_ref = (log.config or {}).get("reference", {})
+    gen = REFERENCES.get(logged_ref.get("name", ""))
+    if gen is None or gen.name == "log":
+        return None
+    return gen, {p.name: logged_ref.get(p.name, p.default) for p in gen.params}
 
 
 def training_reference(log, ref, periods):
-    """``periods`` motion periods of the log's reference (generator if known, else tiled)."""
+    """``periods`` motion periods of the log's reference.
+
+    A simulation log's own generator where it names one; otherwise (a rig log) the
+    log's ``v_ref`` itself: its whole periods, tiled.
+    """
     if not ref.period:
         raise DataError(f"{log.path}: v_ref is not periodic; cannot train for whole periods "
-                        "(use --weights or --train-periods 0)")
+                        "(use --period, --weights or --train-periods 0)")
     dt = 1.0 / float(log.attrs["sample_rate_hz"])
-    logged_ref = (log.config or {}).get("reference", {})
-    gen = REFERENCES.get(logged_ref.get("name", ""))
-    if gen is not None and gen.name != "log":
-        values = {p.name: logged_ref.get(p.name, p.default) for p in gen.params}
-        t = np.arange(int(round(periods * ref.period / dt))) * dt
-        return gen.build(values, t)
-    n_period = int(round(ref.period / dt))
-    if n_period > len(ref.v_ref):
-        raise DataError(f"{log.path}: shorter than one reference period")
-    v = np.tile(ref.v_ref[:n_period], periods)
-    a = np.tile(ref.a_ref[:n_period], periods)
+    n_train = int(round(periods * ref.period / dt))
+    gen = _generator(log)
+    if gen is not None:
+        return gen[0].build(gen[1], np.arange(n_train) * dt)
+    whole = int(len(ref.v_ref) * dt // ref.period)
+    if whole < 1:
+        raise DataError(f"{log.path}: shorter than one reference period ({ref.period:g} s)")
+    n_base = min(int(round(whole * ref.period / dt)), len(ref.v_ref))
+    v = np.resize(ref.v_ref[:n_base], n_train)
+    a = np.resize(ref.a_ref[:n_base], n_train)
     return ReferenceSignals(v, integrate(v, dt), a, np.zeros_like(v), ref.mode, ref.period)
+
+
+def training_source(log, ref):
+    """What a learning compensator trains on, in words (recorded with the training)."""
+    gen = _generator(log)
+    if gen is not None:
+        return f"the log's {gen[0].name} generator"
+    whole = int(log.duration // ref.period) if ref.period else 0
+    return f"the logged v_ref ({whole} whole periods of {ref.period:.6g} s, tiled)"
 
 
 def variant_config(base, variant, sets):
@@ -205,9 +405,29 @@ class ReplayOutcome:
     median_bump: float | None
 
 
+class ReplayOutcomes(list):
+    """The :class:`ReplayOutcome` of each replay written, plus what did not run.
+
+    Attributes
+    ----------
+    not_run : dict
+        Label -> reason, for each compensator that was not run (or learned nothing).
+    notes : list of str
+        What was assumed or detected (the period of ``v_ref``, a rig's unstated keys).
+    period : float or None
+        The reference period used, s.
+    """
+
+    def __init__(self, items=(), not_run=None, notes=None, period=None):
+        super().__init__(items)
+        self.not_run = dict(not_run or {})
+        self.notes = list(notes or [])
+        self.period = period
+
+
 def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
                train_periods=DEFAULT_TRAIN_PERIODS, weights=None, open_loop=False, force=False,
-               progress=None):
+               progress=None, period=None, run=None):
     """Replay ``log_path`` through each compensator; write ``out_dir/<label>.h5``.
 
     Parameters
@@ -217,25 +437,34 @@ def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
     out_dir : path-like
         Output directory (created if its parent exists).
     variants : list of Variant, optional
-        Default: every compensator; ``none`` is always included (closed loop).
+        Default: every compensator; ``none`` is always included (closed loop). A
+        learning compensator asked for here that cannot run is an error; one of the
+        default set is reported "not run".
     params_file : path-like, optional
         Identified plant (``[plant]`` table); required for rig logs.
     sets : sequence of str
         ``SECTION.KEY=VALUE``: run sections (sensors, controller, ...), or
-        ``compensator.KEY`` / ``NAME.KEY`` / ``LABEL.KEY`` for compensators.
+        ``compensator.KEY`` / ``NAME.KEY`` / ``LABEL.KEY`` for compensators. A rig
+        log's PI settings that the log does not state must be given here.
     train_periods : int
         Reference periods a learning compensator trains for before the replay.
     weights : path-like, optional
         A log whose ``/compensator/state`` holds learned weights to start from.
     open_loop : bool
         Run each compensator on the logged signals with no plant instead.
+    period : float, optional
+        The reference period in s (default: the generator's, or detected from v_ref).
+    run : int, optional
+        Which run (1-based) of a log that holds several.
 
     Returns
     -------
-    list of ReplayOutcome
+    ReplayOutcomes
     """
     log_path = Path(log_path)
-    log = logmod.read_log(log_path)
+    full = logmod.read_log(log_path)
+    log, run_no, n_runs = select_run(full, run)
+    explicit = bool(variants)
     variants = list(variants) if variants else default_variants()
     if not open_loop and "none" not in [v.label for v in variants]:
         variants.insert(0, Variant("none", "none", {}))
@@ -252,34 +481,88 @@ def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
         raise UsageError(f"{out_dir}: exists and is not a directory")
     if not out_dir.parent.is_dir():
         raise UsageError(f"{out_dir}: parent directory {out_dir.parent} does not exist")
-    targets = [out_dir / f"{v.label}.h5" for v in variants]
-    for t in targets:
+    targets = {v.label: out_dir / f"{v.label}.h5" for v in variants}
+    for t in targets.values():
         if t.exists() and not force:
             raise UsageError(f"{t}: exists; use --force to overwrite")
     if open_loop:
         log.require(["v_ref", "x_m", "v_m", "u"], "by --open-loop")
-    base = base_config(log, params_file, sets)
-    ref = log_reference(log)
+    base = base_config(log, params_file, sets, require_pi=not open_loop)
+    if open_loop and "u_fb" not in log.signals:
+        base.setdefault("replay", {}).setdefault("assumed", {})["signals.u_fb"] = (
+            "u - u_comp" if "u_comp" in log.signals else "u")
+    log.require(["v_ref"], "to replay the reference")
+    ref_period, period_from, no_period = replay_period(log, period)
+    ref = log_reference(log, ref_period)
+    sha = logmod.sha256(log_path)
+    base["replay"]["parent"].update({"sha256": sha, "run": run_no, "runs": n_runs})
+    run_files = getattr(full, "run_files", None)
+    if run_no is not None and n_runs > 1 and run_files and len(run_files) >= run_no:
+        base["replay"]["parent"]["run_file"] = run_files[run_no - 1]
+    base["replay"]["period"] = {"s": ref_period, "from": period_from, "reason": no_period}
+    base["replay"]["open_loop"] = bool(open_loop)
+    not_run = {}
+    base["replay"]["not_run"] = not_run
+    notes = assumed_notes(base, log_path)
+    learning = [v for v in variants if COMPENSATORS[v.name].family == "learning"]
+    if learning:
+        notes.append(f"reference period {ref_period:.6g} s ({period_from})" if ref_period
+                     else f"no reference period: {no_period}")
     saved = None
     if weights is not None:
         wlog = logmod.read_log(weights)
         if not wlog.state:
             raise DataError(f"{weights}: holds no compensator state (/compensator/state)")
         saved = (wlog.state, {"weights_from": str(weights), "sha256": logmod.sha256(weights)})
-    cfgs = [variant_config(base, v, sets) for v in variants]
-    for v, cfg in zip(variants, cfgs, strict=True):
+    cfgs = {v.label: variant_config(base, v, sets) for v in variants}
+    for cfg in cfgs.values():
+        cfg["replay"]["not_run"] = not_run  # one record, complete in the logs written last
+
+    def refuse(v, reason):
+        if explicit:
+            raise DataError(f"{log_path}: {v.label} cannot run: {reason}")
+        not_run[v.label] = reason
+
+    for v in variants:
+        cfg = cfgs[v.label]
+        if v in learning:
+            reason = learning_obstacle(cfg, ref, train_periods, open_loop, saved, no_period)
+            if reason:
+                refuse(v, reason)
+                continue
         COMPENSATORS[v.name](cfg["compensator"], cfg["plant"], 1.0 / cfg["run"][
             "sample_rate_hz"], ref.period).pack()  # validate before anything runs
-    parent = json.dumps({"path": str(log_path), "sha256": logmod.sha256(log_path)},
-                        sort_keys=True)
+    # training first: a learning compensator that learns nothing is known before any
+    # replay is written, so every replay log records what did not run
+    trained = {}
+    for v in learning:
+        if v.label in not_run:
+            continue
+        interrupt.check()
+        state, training, curve = _train(log, ref, v, cfgs[v.label], saved, train_periods,
+                                        open_loop)
+        reason = _learned_nothing(state, training)
+        if reason:
+            refuse(v, reason)
+            continue
+        trained[v.label] = (state, training, curve)
+    parent = json.dumps({"path": str(log_path), "sha256": sha}, sort_keys=True)
     created = not out_dir.exists()
     out_dir.mkdir(exist_ok=True)
-    outcomes, pending = [], []
+    done, pending = {}, []
+    # learning compensators first, so that the rest record any whose replay output is 0
+    order = [v for v in learning if v.label in trained] + [v for v in variants
+                                                            if v not in learning]
     try:
-        for v, cfg, target in zip(variants, cfgs, targets, strict=True):
+        for v in order:
             interrupt.check()
-            result, training = _replay_one(log, ref, v, cfg, saved, train_periods, open_loop,
-                                           progress)
+            cfg, target = cfgs[v.label], targets[v.label]
+            state, training, curve = trained.get(v.label, (None, {}, {}))
+            result = _replay_one(log, ref, v, cfg, state, curve, open_loop, progress)
+            if v in learning and not np.any(result.signals["u_comp"] != 0.0):
+                del result
+                refuse(v, "its output u_comp is identically 0 over the replay")
+                continue
             result.attrs["parent"] = parent
             if training:
                 result.attrs["training"] = json.dumps(training, sort_keys=True,
@@ -287,11 +570,13 @@ def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
             tmp = target.with_name(f".{target.name}.{os.getpid()}.part")
             pending.append(tmp)
             result.to_hdf5(tmp)
-            outcomes.append(ReplayOutcome(v.label, v.name, target, training, result.events,
-                                          median_bump(result.metrics())))
+            done[v.label] = (tmp, ReplayOutcome(v.label, v.name, target, training,
+                                                result.events, median_bump(result.metrics())))
             del result
         interrupt.check()
-        for tmp, outcome in zip(pending, outcomes, strict=True):
+        outcomes = ReplayOutcomes([done[v.label][1] for v in variants if v.label in done],
+                                  not_run, notes, ref.period)
+        for tmp, outcome in done.values():
             os.replace(tmp, outcome.path)  # all or nothing under the final names
         pending = []
     finally:
@@ -303,29 +588,65 @@ def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
     return outcomes
 
 
-def _replay_one(log, ref, variant, cfg, saved, train_periods, open_loop, progress):
-    """Train (learning compensators) and replay one variant; return (result, training)."""
-    comp_cls = COMPENSATORS[variant.name]
-    training = {}
+def learning_obstacle(cfg, ref, train_periods, open_loop, saved, no_period):
+    """Why a learning compensator cannot run on this reference, or None."""
+    comp = cfg["compensator"]
+    trains = train_periods > 0 and not open_loop
+    if ref.period:
+        return None
+    why = no_period or "v_ref has no period"
+    if trains:
+        return (f"it trains for whole periods of v_ref and {why}; give the period with "
+                "--period S, or start from --weights with --train-periods 0")
+    if comp.get("learning") == "offline" and not comp.get("period"):
+        return (f"offline learning needs the reference period and {why}; give it with "
+                "--period S")
+    return None
+
+
+def _train(log, ref, variant, cfg, saved, train_periods, open_loop):
+    """Train one learning compensator: ``(state, training record, learning curve)``."""
+    training, curve = {}, {}
     state = None
-    learning_curve = {}
-    if comp_cls.family == "learning":
-        if saved is not None:
-            state = saved[0]
-            training.update(saved[1])
-        if train_periods > 0 and not open_loop:
-            train_ref = training_reference(log, ref, train_periods)
-            train_cfg = copy.deepcopy(cfg)
-            train_cfg["run"]["duration"] = len(train_ref.v_ref) / cfg["run"]["sample_rate_hz"]
-            trained = simulate(train_cfg, reference=train_ref, comp_state=state)
-            state = trained.state
-            training["train_periods"] = train_periods
-            training["training_events"] = trained.events
-            learning_curve = {f"train_{k}": v for k, v in trained.analysis.items()}
-            del trained
-        training.setdefault("train_periods", 0)
+    if saved is not None:
+        state = saved[0]
+        training.update(saved[1])
+    if train_periods > 0 and not open_loop:
+        train_ref = training_reference(log, ref, train_periods)
+        train_cfg = copy.deepcopy(cfg)
+        train_cfg["run"]["duration"] = len(train_ref.v_ref) / cfg["run"]["sample_rate_hz"]
+        trained = simulate(train_cfg, reference=train_ref, comp_state=state)
+        state = trained.state
+        training["train_periods"] = train_periods
+        training["trained_on"] = training_source(log, ref)
+        training["period"] = ref.period
+        training["training_events"] = trained.events
+        curve = {f"train_{k}": v for k, v in trained.analysis.items()}
+        del trained
+    training.setdefault("train_periods", 0)
+    return state, training, curve
+
+
+def _learned_nothing(state, training):
+    """Why a trained (or loaded) network is no compensator: its weights are all 0."""
+    if not state or "weights" not in state:
+        return None
+    if np.any(np.asarray(state["weights"]) != 0.0):
+        return None
+    if training.get("train_periods"):
+        return (f"after training for {training['train_periods']} periods every weight is 0 "
+                "(the network learned nothing)")
+    return f"every weight loaded from {training.get('weights_from', '--weights')} is 0"
+
+
+def _replay_one(log, ref, variant, cfg, state, learning_curve, open_loop, progress):
+    """Replay one variant (from a trained ``state`` for learning compensators)."""
     if open_loop:
-        result = estimate_open_loop(cfg, log.signals, ref, label=variant.label,
+        signals = log.signals
+        if "u_fb" not in signals:  # a rig log without it: the applied u less the rig's u_comp
+            signals = dict(signals)
+            signals["u_fb"] = signals["u"] - signals.get("u_comp", 0.0)
+        result = estimate_open_loop(cfg, signals, ref, label=variant.label,
                                     title=log.attrs.get("title") or "")
     else:
         result = simulate(cfg, reference=ref, comp_state=state, label=variant.label,
@@ -334,7 +655,7 @@ def _replay_one(log, ref, variant, cfg, saved, train_periods, open_loop, progres
     for key, data in learning_curve.items():  # the learning curve: bump per training period
         result.analysis[key] = data
         result.analysis_units[key] = "s" if key.endswith("_t") else "rad/s"
-    return result, training
+    return result
 
 
 def _json_safe(obj):

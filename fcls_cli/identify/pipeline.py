@@ -34,6 +34,7 @@ SHOOT_NODES, SHOOT_GRID, SHOOT_RAMPS = 9, 41, 2  # Fs(vs) nodes, vs grid, ramps 
 SHOOT_HORIZON = 30  # samples simulated past each ramp's measured breakaway
 SHOOT_STEP, SHOOT_WALK = 1.47, 8  # exact search: step factor in vs, most steps walked
 SHOOT_CONTRAST = 0.1  # the minimum must lie this far below the error at vs x/÷ SHOOT_STEP
+STEP1_WINDOW = 50  # samples: step 1's integrated form where the velocity estimate is noisy
 NOISY_TACHO = 5e-3  # rad/s: above this tacho noise, steps 2 and 3 avoid the acceleration
 UNITS = {p.name: p.units for p in PLANT}
 NEEDS = {
@@ -144,7 +145,8 @@ def load_experiments(paths, forced=None):
                 ex.name, ex.how = cfg_name, "config"
             else:
                 ex.name, why = recognise(run.signals["u"], ex.v, run.signals["x_m"],
-                                         1.0 / float(run.attrs["sample_rate_hz"]))
+                                         1.0 / float(run.attrs["sample_rate_hz"]),
+                                         ex.resolution)
                 ex.how = f"recognised: {why}"
                 notes.append(f"{label}: taken as {ex.name} ({why}; give --experiment to "
                              "choose)")
@@ -173,7 +175,8 @@ def condition(name, path, log):
     # the samples on either side of the instant
     u = s["u"].copy()
     u[1:] = 0.5 * (s["u"][1:] + s["u"][:-1])
-    noisy = sens.velocity == "encoder_difference" or sens.v_var > NOISY_TACHO ** 2
+    noisy = sens.velocity == "encoder_difference" or sens.v_var > NOISY_TACHO ** 2 \
+        or (sens.velocity == "tacho" and sens.quantisation > NOISY_TACHO)
     return Experiment(name, str(path), log, x, v, a, u, sens.resolution, noisy=noisy,
                       sensors=sens)
 
@@ -396,7 +399,7 @@ def identify(paths, experiment=None, assume=None, options=None):
         return per_run(result, 1, "J, Fc, sigma2", r1, lambda e: steps.step1(
             e.log.signals["t"], e.u, e.v, e.a, km, opt.v_min, opt.forgetting, opt.tau,
             rng=rng, source=f"{e.path} (exp_torque)", x=e.x, settle=settle,
-            u_held=e.log.signals["u"]))
+            u_held=e.log.signals["u"], window=STEP1_WINDOW if e.noisy else 1))
 
     if r1:
         keep(run1())

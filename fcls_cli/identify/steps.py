@@ -183,7 +183,7 @@ def block_bootstrap(fn, n, block, rng, reps=BOOTSTRAP):
 
 # ------------------------------------------------------------------ step 1
 def step1(t, u, v, a, km, v_min=0.5, lam=1.0, tau=0.005, per_direction=True, rng=None,
-          source="", x=None, settle=0.0, u_held=None):
+          source="", x=None, settle=0.0, u_held=None, window=1):
     """J, sigma2, Fc from gross sliding: ``Km u = J a + sigma2 v + Fc sgn(v)``.
 
     Signals low-pass filtered by the same ``H(s)``; only samples with
@@ -204,6 +204,12 @@ def step1(t, u, v, a, km, v_min=0.5, lam=1.0, tau=0.005, per_direction=True, rng
     Km u[k]``, since ``int v dt = x[k+1] - x[k]``. (An acceleration estimate at the
     sample instants leads or lags a little, and on a sinusoidal motion that leaks
     into sigma2, in quadrature: ``J w^2`` times the timing error.)
+
+    With ``window > 1`` the rows are summed over windows of that many consecutive kept
+    samples (the integrated form: ``J (v[k1] - v[k0]) + sigma2 (x[k1] - x[k0]) + Fc sgn
+    (t1 - t0) = Km sum u dt``). A noisy velocity estimate makes ``dv/dt`` a regressor
+    with errors, which biases J towards zero (attenuation, errors in variables); over a
+    window the velocity change grows with the motion while its error does not.
     """
     rng = rng or np.random.default_rng(0)
     dt = float(t[1] - t[0])
@@ -224,15 +230,34 @@ def step1(t, u, v, a, km, v_min=0.5, lam=1.0, tau=0.005, per_direction=True, rng
     if n < 200:
         raise ValueError(f"only {n} samples with |v| > {v_min:g} rad/s (need 200)")
     phi, yy = phi_full[keep], y[keep]
+    if window > 1:  # sum the rows over windows of consecutive kept samples
+        idx = np.flatnonzero(keep)
+        brk = np.flatnonzero(np.diff(idx) != 1) + 1
+        starts = []
+        for seg_start, seg_end in zip(np.r_[0, brk], np.r_[brk, len(idx)], strict=True):
+            starts.extend(range(seg_start, seg_end - window + 1, window))
+        if len(starts) < 10:
+            raise ValueError(f"only {len(starts)} windows of {window} samples with |v| > "
+                             f"{v_min:g} rad/s (need 10)")
+        starts = np.asarray(starts)
+        phi = np.add.reduceat(phi, starts, axis=0)[:len(starts)] / window
+        yy = np.add.reduceat(yy, starts, axis=0)[:len(starts)] / window
+        # (a segment's last window takes its leftover samples: still one stretch of time)
+        keep_idx = idx[starts]
+        keep = np.zeros_like(keep)
+        keep[keep_idx] = True
+        n = len(starts)
     traj, _ = ewrls(phi, yy, lam, 1e6)
     theta = traj[-1]
     w = lam ** np.arange(n - 1, -1, -1, dtype=float)
-    block = int(BLOCK_S / dt)
+    block = max(1, int(BLOCK_S / dt) // max(window, 1))
     se = block_bootstrap(lambda i: weighted_lstsq(phi[i], yy[i], w[i]), n, block, rng)
     se = se if se is not None else np.full(3, np.nan)
     tk = t[keep]
     src = (f"step 1: {source}, {n} samples with |v| > {v_min:g} rad/s, "
-           f"t = {tk[0]:.3f}..{tk[-1]:.3f} s")
+           f"t = {tk[0]:.3f}..{tk[-1]:.3f} s") if window <= 1 else (
+        f"step 1: {source}, {n} windows of {window} samples with |v| > {v_min:g} rad/s "
+        f"(integrated form: the velocity estimate is noisy), t = {tk[0]:.3f}..{tk[-1]:.3f} s")
     est = {
         "J": Estimate("J", float(theta[0]), float(se[0]), "kg m^2", src),
         "sigma2": Estimate("sigma2", float(theta[1]), float(se[1]), "N m s/rad", src),
@@ -290,10 +315,17 @@ def step2(t, u, x_m, a, km, J, resolution, band_counts=3, elastic=0.0, rng=None,
     rng = rng or np.random.default_rng(0)
     band = band_counts * resolution + elastic
     band = max(band, 1e-9)
+    segs = ramp_segments(u)
+    # a lab's ramp may be released once the stick has moved a set distance: the band
+    # must lie inside the farthest travel of any ramp (half of it), or nothing breaks
+    travel = [float(np.max(np.abs(x_m[i0:i1] - np.median(x_m[max(0, i0 - 50):i0 + 1]))))
+              for i0, i1 in segs]
+    if travel and band > 0.5 * max(travel):
+        band = max(band_counts * resolution, 0.5 * max(travel), 1e-9)
     F = km * u - J * a
     per_dir = {1.0: [], -1.0: []}
     rows = []
-    for i0, i1 in ramp_segments(u):
+    for i0, i1 in segs:
         sign = float(np.sign(np.mean(u[i0:i1])))
         x0 = float(np.median(x_m[max(0, i0 - 50):i0 + 1]))
         moved = np.flatnonzero(np.abs(x_m[i0:i1] - x0) > band)

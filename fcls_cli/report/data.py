@@ -21,6 +21,7 @@ import numpy as np
 from fcls_cli import __version__, interrupt
 from fcls_cli import log as logmod
 from fcls_cli.compensators import COMPENSATORS
+from fcls_cli.config import SECTIONS
 from fcls_cli.errors import DataError
 from fcls_cli.metrics import MetricOptions, run_metrics
 
@@ -78,6 +79,9 @@ class RunEntry:
     config: dict
     factor: float | None = None
     plot: PlotData = field(default_factory=PlotData, repr=False)
+    replay_of: str | None = None  # "replay of rig log FILE (run N) on the plant ..."
+    assumed: str | None = None  # what a rig log's replay assumed
+    not_run: dict = field(default_factory=dict)  # label -> reason (from the replay record)
 
     @property
     def diverged(self):
@@ -108,6 +112,8 @@ class Scenario:
     figures: dict = field(default_factory=dict)  # name -> data URI (filled by figures)
     zoom_reversal: float | None = None
     thesis: dict = field(default_factory=dict)
+    replays: list = field(default_factory=list)  # what the runs replay, one line each
+    not_run: dict = field(default_factory=dict)  # label -> why it was not run
 
 
 @dataclass
@@ -205,8 +211,9 @@ def _describe(log):
     ctrl = cfg.get("controller", {})
     sens = cfg.get("sensors", {})
     dist = cfg.get("disturbances", {})
-    rig = [f"{k} = {v:g}" for k, v in sens.items()
-           if isinstance(v, int | float) and v != {"tacho_gain": 1.0}.get(k, 0.0)]
+    ideal = {p.name: p.default for p in SECTIONS["sensors"]}
+    rig = [f"{k} = {_value(v)}" for k, v in sens.items()
+           if isinstance(v, int | float | str) and v != ideal.get(k, 0.0)]
     rig += [f"{k} = {v:g}" for k, v in dist.items()
             if isinstance(v, int | float) and v != 0.0]
     if dist.get("drift", "none") != "none":
@@ -222,6 +229,69 @@ def _describe(log):
         ("PI", ", ".join(f"{k} = {ctrl[k]}" for k in PI_KEYS if k in ctrl)),
         ("rig effects", ", ".join(rig) or "none (ideal sensors)"),
     ]
+
+
+def _sha(text):
+    return f"sha256 {text}" if text else "sha256 unknown"
+
+
+def replay_provenance(log):
+    """``(replay line, assumed line, not run)`` of a replay log, from its ``parent``
+    attribute and ``config["replay"]`` (written by ``fcls compensate``).
+
+    The line says what was replayed on which plant, for example ``replay of rig log
+    rig.h5 (run 2 of 3, sha256 ...) on the plant identified in params.toml (sha256
+    ...)``. None for a log that is no replay.
+    """
+    rp = (log.config or {}).get("replay")
+    if not isinstance(rp, dict) or not log.attrs.get("parent"):
+        return None, None, {}
+    try:
+        parent = json.loads(log.attrs["parent"])
+    except ValueError:
+        parent = {}
+    par = rp.get("parent") if isinstance(rp.get("parent"), dict) else {}
+    source = par.get("source") or "a"
+    what = "open-loop estimation on" if rp.get("open_loop") else "replay of"
+    run = par.get("run")
+    runs = par.get("runs") or 1
+    inside = []
+    if run is not None or runs > 1:
+        origin = par.get("run_file") if isinstance(par.get("run_file"), dict) else {}
+        inside.append(f"run {run if run is not None else 1} of {runs}"
+                      + (f", imported from {origin['file']}" if origin.get("file") else ""))
+    inside.append(_sha(parent.get("sha256") or par.get("sha256")))
+    line = f"{what} {source} log {parent.get('path') or par.get('path', '?')} " \
+           f"({', '.join(inside)})"
+    params = rp.get("params")
+    if isinstance(params, dict) and params.get("path"):
+        line += f" on the plant identified in {params['path']} ({_sha(params.get('sha256'))})"
+    elif not rp.get("open_loop"):
+        line += " on the plant the log was simulated with"
+    assumed = rp.get("assumed")
+    text = None
+    if isinstance(assumed, dict) and assumed:
+        parts = []
+        ctrl = [f"{k} = {_value(v)}" for k, v in assumed.items()
+                if k.startswith(("controller.", "signals."))]
+        if ctrl:
+            parts.append(", ".join(ctrl))
+        for sec, ideal, every in (("sensors", "ideal", "all ideal"),
+                                  ("disturbances", "none", "none simulated")):
+            keys = [k.split(".", 1)[1] for k in assumed if k.startswith(sec + ".")]
+            if keys and set(keys) >= {p.name for p in SECTIONS.get(sec, ())}:
+                parts.append(f"{sec}: none stated, {every}")
+            elif keys:
+                parts.append(f"{sec} {ideal}: {', '.join(keys)}")
+        text = f"not stated by the {source} log, assumed: " + "; ".join(parts)
+    not_run = rp.get("not_run") if isinstance(rp.get("not_run"), dict) else {}
+    return line, text, {str(k): str(v) for k, v in not_run.items()}
+
+
+def _value(v):
+    if isinstance(v, bool):
+        return str(v).lower()
+    return f"{v:g}" if isinstance(v, int | float) else str(v)
 
 
 def _diff(a, b, prefix=""):
@@ -281,6 +351,7 @@ def entry_from_log(path, options):
         title=log.attrs.get("title") or "", created_utc=log.attrs.get("created_utc") or "",
         samples=log.n, duration=log.duration, events=log.events, training=training,
         metrics=rm.to_dict(), estimates=estimates, config=log.config or {}, plot=plot)
+    entry.replay_of, entry.assumed, entry.not_run = replay_provenance(log)
     return entry, (scenario_key(log), reference_head(log)), _describe(log)
 
 
@@ -321,6 +392,16 @@ def build_report(paths, baseline="none", options=None, title="", command="",
         _unique_labels(entries)
         entries.sort(key=lambda e: 0 if baseline in (e.label, e.compensator) else 1)
         sc = Scenario(index=i, key=key[0], description=desc, entries=entries, baseline=baseline)
+        for e in entries:
+            for line in (e.replay_of, e.assumed):
+                if line and line not in sc.replays:
+                    sc.replays.append(line)
+        labels = {e.label for e in entries}
+        for e in entries:
+            for label, reason in e.not_run.items():
+                if label not in labels:
+                    sc.not_run.setdefault(label, reason)
+        sc.notes += [f"{label} not run: {reason}" for label, reason in sc.not_run.items()]
         _choose_zoom(sc, baseline)
         if i > 1:
             sc.differs = _diff(groups[0][0][0], key[0])
@@ -399,11 +480,12 @@ def to_json(report):
         "inputs": [{"path": p, "sha256": h} for p, h in report.inputs],
         "scenarios": [{
             "index": sc.index, "description": dict(sc.description), "differs": sc.differs,
-            "baseline": sc.baseline, "notes": sc.notes,
+            "baseline": sc.baseline, "notes": sc.notes, "replays": sc.replays,
+            "not_run": sc.not_run,
             "runs": [{
                 "label": e.label, "compensator": e.compensator, "family": e.family,
                 "path": e.path, "sha256": e.sha256, "factor": e.factor,
-                "stopped": e.diverged, "training": e.training,
+                "stopped": e.diverged, "training": e.training, "replay_of": e.replay_of,
                 "estimates": {n: v for n, v, _ in e.estimates},
                 "summary": e.metrics["summary"], "by_direction": e.metrics["by_direction"],
                 "rms_error": e.metrics["rms_error"],
