@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 OUT := out
 
 .DEFAULT_GOAL := help
-.PHONY: help venv demo sample-data thesis test test-slow bench lint format clean
+.PHONY: help venv demo sample-data thesis test test-slow bench lint format clean wheel
 
 help: ## List the targets
 	@grep -hE '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
@@ -68,6 +68,11 @@ test-slow: $(STAMP) ## Run the slow checks (CI runs them after make test)
 
 bench: $(STAMP) ## Speed and memory benchmark, as ratios against references run in the same process
 	$(PY) -m fcls_cli.bench
+
+wheel: $(STAMP) ## Build the wheel into dist/
+	rm -rf build
+	$(PY) -m pip wheel --no-deps --no-build-isolation --no-index -q -w dist .
+	rm -rf build
 
 lint: $(STAMP) ## ruff
 	$(VENV)/bin/ruff check fcls_cli tests

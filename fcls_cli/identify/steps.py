@@ -320,7 +320,8 @@ def step2(t, u, x_m, a, km, J, resolution, band_counts=3, elastic=0.0, rng=None,
     # must lie inside the farthest travel of any ramp (half of it), or nothing breaks
     travel = [float(np.max(np.abs(x_m[i0:i1] - np.median(x_m[max(0, i0 - 50):i0 + 1]))))
               for i0, i1 in segs]
-    if travel and band > 0.5 * max(travel):
+    if travel and band > 0.5 * max(travel) and resolution > 0 \
+            and max(travel) > 5 * band_counts * resolution:
         band = max(band_counts * resolution, 0.5 * max(travel), 1e-9)
     F = km * u - J * a
     per_dir = {1.0: [], -1.0: []}

@@ -9,7 +9,18 @@ import jinja2
 
 from fcls_cli.errors import UsageError
 
-TEMPLATES = Path(__file__).resolve().parents[2] / "templates"
+
+def _templates():
+    """The Jinja2 templates: ``fcls_cli/templates/`` in an installed wheel, else the
+    checkout's top-level ``templates/`` (an editable install runs from the checkout)."""
+    package = Path(__file__).resolve().parents[1]
+    for candidate in (package / "templates", package.parent / "templates"):
+        if (candidate / "report.html.j2").is_file():
+            return candidate
+    return package / "templates"  # missing: environment() says so
+
+
+TEMPLATES = _templates()
 
 
 def fmt(value, digits=3):

@@ -1,0 +1,186 @@
+"""``fcls identify`` on logs that fcls did not write (issue #11).
+
+The logs come from ``tests.foreign``: its own integrator (checked against Radau in
+``test_foreign.py``), its own experiments and controllers (a PI velocity loop, a position
+PID acting directly on u, ramps released at a set travel), its own sensors (gain error,
+offset, quantisation, encoder differences with delay), exported as CSV in raw units with
+a mapping and imported with ``fcls import``. Tolerances are the measured error plus a
+stated margin (the measured value is in each comment).
+"""
+
+import math
+import tomllib
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from fcls_cli.cli import main
+from fcls_cli.identify import pool, recognise, sensors
+from fcls_cli.identify.pipeline import IdentifyResult, physical_filter
+from fcls_cli.identify.steps import Estimate
+from tests import foreign as F
+
+
+def _import_set(tmp_path, rig, stated=True, runs=None, seed=0, joined=False):
+    """Write a foreign set, import it (one log per file, or one log per experiment)."""
+    recs = F.rig_set_for(tmp_path / "csv", rig, seed=seed, stated=stated,
+                         runs_per_experiment=runs)
+    logs = []
+    by_exp = {}
+    for csv, mp, label, _ in recs:
+        by_exp.setdefault(label, []).append((csv, mp))
+    for label, items in by_exp.items():
+        if joined:  # several files as runs of one log (the mapping of the first)
+            out = tmp_path / f"{label}.h5"
+            r = CliRunner().invoke(main, ["import", *[str(c) for c, _ in items], "--mapping",
+                                          str(items[0][1]), "-o", str(out)])
+            assert r.exit_code == 0, r.output
+            logs.append(str(out))
+            continue
+        for csv, mp in items:
+            out = tmp_path / f"{csv.stem}.h5"
+            r = CliRunner().invoke(main, ["import", str(csv), "--mapping", str(mp), "-o",
+                                          str(out)])
+            assert r.exit_code == 0, r.output
+            logs.append(str(out))
+    return logs
+
+
+def _identify(tmp_path, logs, *extra):
+    out = tmp_path / "p.toml"
+    r = CliRunner().invoke(main, ["identify", *logs, "-o", str(out), *extra])
+    assert r.exit_code == 0, r.output
+    return tomllib.loads(out.read_text()), r.output
+
+
+def _err(doc, key, truth):
+    return doc["plant"][key] / truth - 1.0
+
+
+# ------------------------------------------------------------------ stages, fast
+def test_random_effects_against_the_formula():
+    """DerSimonian-Laird by hand on three runs (independent arithmetic)."""
+    v, s = [1.0, 1.2, 0.9], [0.05, 0.05, 0.1]
+    w = [1 / x ** 2 for x in s]
+    mw = sum(a * b for a, b in zip(w, v, strict=True)) / sum(w)
+    q = sum(a * (b - mw) ** 2 for a, b in zip(w, v, strict=True))
+    c = sum(w) - sum(a * a for a in w) / sum(w)
+    tau2 = max(0.0, (q - 2) / c)
+    ws = [1 / (x ** 2 + tau2) for x in s]
+    mean = sum(a * b for a, b in zip(ws, v, strict=True)) / sum(ws)
+    got, se, tau = pool.random_effects(v, s)
+    assert got == pytest.approx(mean, rel=1e-12)
+    assert se == pytest.approx(1 / math.sqrt(sum(ws)), rel=1e-12)
+    assert tau == pytest.approx(math.sqrt(tau2), rel=1e-12)
+    assert se > 0.05 / math.sqrt(3)  # the between-run spread is in it
+
+
+def test_outlier_run_is_reported_not_averaged():
+    runs = [pool.RunValue(f"r{i}", 1.0 + 0.01 * i, 0.01) for i in range(5)]
+    runs.append(pool.RunValue("bad", 2.0, 0.01))
+    p = pool.pool(runs)
+    assert [o[0] for o in p.outliers] == ["bad"]
+    assert p.value == pytest.approx(1.02, abs=0.01)
+    assert p.holdout_z is not None and "held-out" in p.summary()
+
+
+def test_sensor_inference_on_foreign_sensors():
+    """Resolution, encoder differences with delay, tacho delay and noise, from signals."""
+    rng = np.random.default_rng(3)
+    t = np.arange(6000) * 1e-3
+    x = 0.3 * np.sin(2 * np.pi * 0.7 * t) + 0.05 * np.sin(2 * np.pi * 3.1 * t)
+    v = np.gradient(x, 1e-3)
+    q = 1.32e-5
+    s = F.Sensors(encoder_resolution=q, velocity_source="encoder_difference",
+                  difference_samples=3, velocity_delay=2)
+    counts, vm = F.sense(x, v, s, phase=0.3, count_offset=1234)
+    xm = counts * q
+    assert sensors.infer_resolution(xm) == pytest.approx(q, rel=1e-9)
+    assert sensors.infer_difference(xm, vm, 1e-3, q) == (3, 2)
+    s2 = F.Sensors(encoder_resolution=q, tacho_noise=0.05, velocity_delay=3)
+    counts, vm = F.sense(x, v, s2, noise=rng.standard_normal(len(t)), phase=0.6)
+    xm = counts * q
+    ve = sensors.encoder_velocity(xm, 1e-3)
+    assert sensors.infer_delay(vm, ve) == 3
+    assert sensors.infer_noise(vm, ve, 3, q, 1e-3) == pytest.approx(0.05, rel=0.1)
+    assert sensors.infer_difference(xm, vm, 1e-3, q) is None
+
+
+@pytest.mark.parametrize("experiment", F.EXPERIMENTS)
+def test_experiments_recognised_from_signals(experiment):
+    """Each foreign profile is taken as its role's experiment, from u, v and x_m alone."""
+    run = F.rig_runs(F.RIG_LIKE, experiment, n_runs=1, seed=1)[0]
+    v = np.gradient(run.x_m, 1e-3)
+    from scipy.ndimage import uniform_filter1d
+
+    name, why = recognise.recognise(run.u_logged, uniform_filter1d(v, 20), run.x_m, 1e-3,
+                                    run.sensors.encoder_resolution)
+    assert name == F.LABELS[experiment], why
+
+
+def test_non_physical_values_are_not_written():
+    r = IdentifyResult()
+    r.estimates = {"J": Estimate("J", 1e-5, 1e-7, "kg m^2", "s"),
+                   "Fc": Estimate("Fc", 2e-3, 1e-5, "N m", "s"),
+                   "Fc_neg": Estimate("Fc_neg", -1e-4, 1e-5, "N m", "s"),
+                   "Fs": Estimate("Fs", 1.5e-3, 1e-5, "N m", "s"),
+                   "sigma1": Estimate("sigma1", -0.01, None, "N m s/rad", "s")}
+    physical_filter(r)
+    assert set(r.plant()) == {"J", "Fc"}
+    assert set(r.not_identified) == {"Fc_neg", "Fs", "sigma1"}
+    assert all("physical check" in r.not_identified[k] for k in r.not_identified)
+    assert len(r.warnings) == 3
+
+
+def test_km_missing_and_experiment_count_are_usage_errors(tmp_path):
+    run = F.rig_runs(F.RIG_LIKE, "gross_sliding", n_runs=1, seed=2)[0]
+    csv, mp = tmp_path / "g.csv", tmp_path / "g.toml"
+    F.export(run, csv, mp, stated_sensors=True, nominal_km=None)
+    text = mp.read_text().replace("Km =", "# Km =")
+    mp.write_text(text)
+    log = tmp_path / "g.h5"
+    assert CliRunner().invoke(main, ["import", str(csv), "--mapping", str(mp), "-o",
+                                     str(log)]).exit_code == 0
+    r = CliRunner().invoke(main, ["identify", str(log), "-o", str(tmp_path / "p.toml")])
+    assert r.exit_code == 2 and "--assume Km=" in r.output
+    r = CliRunner().invoke(main, ["identify", str(log), str(log), "--experiment", "exp_torque",
+                                  "--experiment", "torque_ramps", "--experiment", "presliding",
+                                  "-o", str(tmp_path / "p.toml")])
+    assert r.exit_code == 2 and "once per log" in r.output
+    r = CliRunner().invoke(main, ["identify", str(log), "--experiment", "exp_torqe", "-o",
+                                  str(tmp_path / "p.toml")])
+    assert r.exit_code == 2 and "exp_torque" in r.output
+
+
+# ------------------------------------------------------------------ the workflow
+@pytest.mark.slow
+def test_rig_like_stated_sensors(tmp_path):
+    """Rig-like sensors stated in the mapping; 3 runs of each experiment, one log each.
+
+    Measured (seed 0): J +0.1 %, Fc_pos +2.1 %, Fc_neg +2.1 %, sigma2 +0.1 %,
+    sigma0 -5.7 %; vs not identified (the open-loop slips' error is flat in vs), so Fs is
+    the first-pass breakaway peak with its lower-bound caveat, -9.7 %.
+    """
+    t = F.RIG_LIKE.truth
+    doc, out = _identify(tmp_path, _import_set(tmp_path, F.RIG_LIKE))
+    assert abs(_err(doc, "J", t.J)) < 0.02
+    assert abs(_err(doc, "Fc_pos", t.Fc_pos)) < 0.05
+    assert abs(_err(doc, "Fc_neg", t.Fc_neg)) < 0.05
+    assert abs(_err(doc, "sigma2", t.sigma2)) < 0.02
+    assert abs(_err(doc, "sigma0", t.sigma0)) < 0.2
+    assert "vs" in doc["not_identified"]
+    assert "Fs" in doc.get("caveats", {})
+    assert -0.15 < _err(doc, "Fs_pos", t.Fs_pos) < 0  # a lower bound, as its caveat says
+    assert "taken as exp_torque" in out  # no --experiment: recognised and said so
+    assert "pooled over 3 runs" in doc["source"]["J"]
+    assert "J" in doc["holdout"]
+
+
+@pytest.mark.slow
+def test_rig_like_unstated_sensors(tmp_path):
+    """No [sensors] in the mapping: inferred and printed. Measured: J see README."""
+    t = F.RIG_LIKE.truth
+    doc, out = _identify(tmp_path, _import_set(tmp_path, F.RIG_LIKE, stated=False))
+    assert abs(_err(doc, "J", t.J)) < 0.10
+    assert "(inferred)" in out
