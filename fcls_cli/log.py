@@ -219,6 +219,26 @@ def atomic_output(path):
             tmp.unlink()
 
 
+@contextlib.contextmanager
+def _renamed_together():
+    """Collect ``(tmp, target)`` pairs; rename them all on success, else remove the temps.
+
+    The one all-or-nothing commit of :func:`write_files_atomically` and
+    :func:`write_logs`: an interruption is checked before the first rename.
+    """
+    tmps = []
+    try:
+        yield tmps
+        interrupt.check()
+        while tmps:
+            tmp, path = tmps.pop(0)
+            os.replace(tmp, path)
+    finally:
+        for tmp, _ in tmps:
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+
+
 def write_files_atomically(files):
     """Write ``{path: text or bytes}`` all or nothing.
 
@@ -226,8 +246,7 @@ def write_files_atomically(files):
     complete are they renamed into place. On any exception (interruption included)
     the temporary files are removed and no target is touched.
     """
-    tmps = []
-    try:
+    with _renamed_together() as tmps:
         for path, content in files.items():
             path = Path(path)
             tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
@@ -236,14 +255,6 @@ def write_files_atomically(files):
                 tmp.write_bytes(content)
             else:
                 tmp.write_text(content, encoding="utf-8")
-        interrupt.check()
-        for tmp, path in tmps:
-            os.replace(tmp, path)
-        tmps = []
-    finally:
-        for tmp, _ in tmps:
-            with contextlib.suppress(FileNotFoundError):
-                tmp.unlink()
 
 
 def _dataset(group, name, data, units):
@@ -290,8 +301,8 @@ def write_logs(logs, created_utc=None, verify=True):
     complete (and verified) are they renamed. On any exception (interruption
     included) the temporary files are removed and no target is touched.
     """
-    tmps, back = [], {}
-    try:
+    back = {}
+    with _renamed_together() as tmps:
         for path, log in logs.items():
             path = Path(path)
             _check_writable(log, path)
@@ -305,14 +316,6 @@ def write_logs(logs, created_utc=None, verify=True):
                     raise DataError(str(exc).replace(str(tmp), str(path), 1)) from None
                 got.path = path
                 back[path] = got
-        interrupt.check()
-        for tmp, path in tmps:
-            os.replace(tmp, path)
-        tmps = []
-    finally:
-        for tmp, _ in tmps:
-            with contextlib.suppress(FileNotFoundError):
-                tmp.unlink()
     return back
 
 

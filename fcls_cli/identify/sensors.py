@@ -69,11 +69,6 @@ class Sensors:
         """Encoder variance, ``res^2 / 12``."""
         return max(self.resolution ** 2 / 12.0, 1e-16)
 
-    @property
-    def lag(self):
-        """Samples to shift ``v_m`` back by to align it with the motion (delay + filter)."""
-        return self.delay
-
     def describe(self):
         """One line for the user: each value and whether it was stated or inferred."""
         def tag(key):
@@ -252,8 +247,8 @@ def describe(log):
 
 
 def aligned_velocity(v_m, sensors):
-    """``v_m`` shifted back by the sensor's lag (the last values held)."""
-    d = sensors.lag
+    """``v_m`` shifted back by the sensor's delay (the last values held)."""
+    d = sensors.delay
     v = np.asarray(v_m, float)
     if d <= 0:
         return v
