@@ -5,7 +5,8 @@ Measures (issue targets in brackets):
 1. the default 20-s scenario against the Radau reference of the same closed
    loop [>= 100x faster] and against real time [>= 200x], with its accuracy;
 2. a batch of 1,000 runs with perturbed plant parameters [< 60 s, < 2 GB];
-3. each compensator's cost relative to the PI-only run [<= 1.5x].
+3. each compensator's cost relative to the PI-only run [<= 1.5x];
+4. identify on the sample data [< 10 s] and on 40 rig-like logs of 3-12 s [< 60 s].
 
 Usage: ``python -m fcls_cli.bench [--runs N] [--json FILE]``.
 """
@@ -118,6 +119,60 @@ def bench_pipeline():
     return {"identify_s": t_id, "report_s": t_rep}
 
 
+RIG_SENSORS = {"encoder_resolution": 1.32e-5, "tacho_noise": 0.05}
+MANY_LOGS, MANY_SPAN = 40, (3.0, 12.0)  # identify target: 40 rig logs of 3-12 s in < 60 s
+
+
+def rig_logs(directory, n=MANY_LOGS, span=MANY_SPAN):
+    """``n`` rig-like logs (the four experiments in turn, durations spread over ``span``).
+
+    Simulated, then written as a rig's import would be (``source = "rig"``, only Km and
+    the sensors stated), so identification takes the path of a lab's logs: sensors and
+    experiments from the signals, open-loop slips and fits with the logged torque.
+    """
+    from dataclasses import replace
+
+    from fcls_cli import config as cfgmod
+    from fcls_cli.identify.pipeline import EXPERIMENTS
+
+    paths = []
+    for i in range(n):
+        name = EXPERIMENTS[i % len(EXPERIMENTS)]
+        b = ConfigBuilder()
+        b.set(f"reference.name={name}")
+        for k, v in RIG_SENSORS.items():
+            b.set(f"sensors.{k}={v}")
+        if name == "cosine_position":
+            b.set("controller.K=0.005")  # the rig's own gain (see README, step 3)
+        b.set(f"run.duration={span[0] + (span[1] - span[0]) * i / max(n - 1, 1):.3f}")
+        b.seed(i)
+        cfg = b.build()
+        log = simulate(cfg)
+        rig_cfg = {"plant": {"Km": cfg["plant"]["Km"]}, "sensors": dict(RIG_SENSORS)}
+        log = replace(log, attrs={**log.attrs, "source": "rig",
+                                  "config": cfgmod.to_json(rig_cfg)}, config=rig_cfg)
+        path = f"{directory}/rig_{i:02d}.h5"
+        log.to_hdf5(path)
+        paths.append(path)
+    return paths
+
+
+def bench_identify_many():
+    """identify on 40 rig-like logs of 3-12 s (issue #11's speed target)."""
+    import tempfile
+
+    from fcls_cli.identify.run import run_identify
+
+    with tempfile.TemporaryDirectory() as tmp:
+        logs = rig_logs(tmp)
+        run_identify(logs[:4], f"{tmp}/warm.toml")  # warm the compiled kernels
+        t0 = time.perf_counter()
+        result = run_identify(logs, f"{tmp}/p.toml")
+        elapsed = time.perf_counter() - t0
+    return {"logs": len(logs), "identify_s": elapsed,
+            "identified": sorted(result.plant()), "not_identified": sorted(result.not_identified)}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="fcls-bench", description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=1000, help="runs in the batch benchmark")
@@ -147,6 +202,10 @@ def main(argv=None):
         p = res["pipeline"]
         print(f"identify on sample_data/ident_*.h5: {p['identify_s']:.1f} s (target < 10 s); "
               f"report on the demo replays: {p['report_s']:.1f} s (target < 15 s)")
+    res["identify_many"] = m = bench_identify_many()
+    print(f"identify on {m['logs']} rig-like logs of {MANY_SPAN[0]:g}-{MANY_SPAN[1]:g} s: "
+          f"{m['identify_s']:.1f} s (target < 60 s); not identified: "
+          f"{', '.join(m['not_identified']) or 'none'}")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(res, fh, indent=2)

@@ -133,6 +133,23 @@ def test_non_physical_values_are_not_written():
     assert len(r.warnings) == 3
 
 
+def test_fit_plant_stands_in_for_what_was_not_identified():
+    from fcls_cli.identify.pipeline import fit_plant
+
+    r = IdentifyResult()
+    r.estimates = {k: Estimate(k, v, None, "", "s") for k, v in (
+        ("Km", 0.2), ("J", 1e-5), ("Fc", 2e-3), ("Fc_pos", 1.9e-3), ("Fc_neg", 2.1e-3),
+        ("sigma2", 1e-4), ("Fs", 2.5e-3))}
+    p, said = fit_plant(r)
+    assert p["Fs"] == p["Fc"] and p["Fs_pos"] == 1.9e-3 and p["Fs_neg"] == 2.1e-3
+    assert p["sigma0"] == pytest.approx(2e-3 / 1e-5)
+    assert p["sigma1"] == pytest.approx(2 * math.sqrt(200 * 1e-5) - 1e-4)
+    assert "vs not identified" in said and "sigma0 = 200" in said and "damping rule" in said
+    del r.estimates["J"]
+    reason, said = fit_plant(r)
+    assert isinstance(reason, str) and reason.startswith("J not identified") and said == ""
+
+
 def test_km_missing_and_experiment_count_are_usage_errors(tmp_path):
     run = F.rig_runs(F.RIG_LIKE, "gross_sliding", n_runs=1, seed=2)[0]
     csv, mp = tmp_path / "g.csv", tmp_path / "g.toml"
@@ -159,28 +176,115 @@ def test_rig_like_stated_sensors(tmp_path):
     """Rig-like sensors stated in the mapping; 3 runs of each experiment, one log each.
 
     Measured (seed 0): J +0.1 %, Fc_pos +2.1 %, Fc_neg +2.1 %, sigma2 +0.1 %,
-    sigma0 -5.7 %; vs not identified (the open-loop slips' error is flat in vs), so Fs is
-    the first-pass breakaway peak with its lower-bound caveat, -9.7 %.
+    sigma0 -4.1 %, vs -7.7 % (open-loop slips with the logged torque, timed), Fs_pos
+    +1.5 %, Fs_neg +1.7 % (matched to the ramps' breakaway moments at that vs).
+    The issue's bounds: J, Fc, sigma2, Fs per direction 5 %, vs 25 %, sigma0 20 %.
     """
     t = F.RIG_LIKE.truth
-    doc, out = _identify(tmp_path, _import_set(tmp_path, F.RIG_LIKE))
-    assert abs(_err(doc, "J", t.J)) < 0.02
-    assert abs(_err(doc, "Fc_pos", t.Fc_pos)) < 0.05
-    assert abs(_err(doc, "Fc_neg", t.Fc_neg)) < 0.05
-    assert abs(_err(doc, "sigma2", t.sigma2)) < 0.02
-    assert abs(_err(doc, "sigma0", t.sigma0)) < 0.2
-    assert "vs" in doc["not_identified"]
-    assert "Fs" in doc.get("caveats", {})
-    assert -0.15 < _err(doc, "Fs_pos", t.Fs_pos) < 0  # a lower bound, as its caveat says
+    logs = _import_set(tmp_path, F.RIG_LIKE)
+    doc, out = _identify(tmp_path, logs)
+    for key, tol in (("J", 0.02), ("Fc_pos", 0.05), ("Fc_neg", 0.05), ("sigma2", 0.02),
+                     ("sigma0", 0.2), ("Fs_pos", 0.05), ("Fs_neg", 0.05), ("vs", 0.25)):
+        assert abs(_err(doc, key, getattr(t, key))) < tol, (key, _err(doc, key, getattr(t, key)))
+    assert "Fs" not in doc.get("caveats", {})  # matched, not the lower bound
+    assert "open loop with the logged torque" in doc["source"]["vs"]
     assert "taken as exp_torque" in out  # no --experiment: recognised and said so
     assert "pooled over 3 runs" in doc["source"]["J"]
     assert "J" in doc["holdout"]
+    assert sorted(doc["fit"]) == sorted(logs)  # [fit] for every log, whatever its controller
 
 
 @pytest.mark.slow
 def test_rig_like_unstated_sensors(tmp_path):
-    """No [sensors] in the mapping: inferred and printed. Measured: J see README."""
+    """No [sensors] in the mapping: inferred and printed. Measured (seed 0): J +0.2 %,
+    Fs_pos +1.1 %, Fs_neg +1.4 %, vs -0.8 %."""
     t = F.RIG_LIKE.truth
     doc, out = _identify(tmp_path, _import_set(tmp_path, F.RIG_LIKE, stated=False))
     assert abs(_err(doc, "J", t.J)) < 0.10
+    for key, tol in (("Fs_pos", 0.05), ("Fs_neg", 0.05), ("vs", 0.25)):
+        assert abs(_err(doc, key, getattr(t, key))) < tol, (key, _err(doc, key, getattr(t, key)))
     assert "(inferred)" in out
+
+
+def _independent_servo(recs):
+    """Per-run estimates by an analysis that shares no code with fcls (numpy only).
+
+    Gross sliding: ``Km sum(u) dt = J dv + sigma2 dx + Fc dt sgn(v)`` over windows of 50
+    samples where the encoder's central-difference speed exceeds 0.5 rad/s, least
+    squares per direction. Breakaway: per ramp the largest ``|Km u|`` before the
+    release (the lab releases the ramp when the stick moves), mean per direction.
+    """
+    import tomllib as tl
+
+    out = {k: [] for k in ("J", "sigma2", "Fc_pos", "Fc_neg", "Fs_pos", "Fs_neg")}
+    for csv, mp, label, _ in recs:
+        km = tl.loads(mp.read_text())["plant"]["Km"]
+        s = F.read_back(csv, mp)
+        dt = float(np.median(np.diff(s["t"])))
+        x, u = s["x_m"], s["u"]
+        if label == "exp_torque":
+            v = np.gradient(x, dt)
+            rows, ys = [], []
+            for k0 in range(0, len(x) - 51, 50):
+                k1 = k0 + 50
+                if np.all(np.abs(v[k0:k1 + 1]) > 0.5) and len(set(np.sign(v[k0:k1 + 1]))) == 1:
+                    d = np.sign(v[k0])
+                    rows.append([v[k1] - v[k0], x[k1] - x[k0], dt * 50 * (d > 0),
+                                 -dt * 50 * (d < 0)])
+                    ys.append(km * dt * np.sum(u[k0:k1]))
+            th = np.linalg.lstsq(np.array(rows), np.array(ys), rcond=None)[0]
+            for k, val in zip(("J", "sigma2", "Fc_pos", "Fc_neg"), th, strict=True):
+                out[k].append(float(val))
+        elif label == "torque_ramps":
+            on = np.abs(u) > 1e-9
+            edges = np.flatnonzero(np.diff(on.astype(int)))
+            pos, neg = [], []
+            for a, b in zip(edges[::2] + 1, edges[1::2] + 1, strict=False):
+                seg = km * u[a:b]
+                (pos if np.mean(seg) > 0 else neg).append(float(np.max(np.abs(seg))))
+            out["Fs_pos"].append(float(np.mean(pos)))
+            out["Fs_neg"].append(float(np.mean(neg)))
+    return {k: np.array(v) for k, v in out.items()}
+
+
+@pytest.mark.slow
+def test_servo_values_plausible_and_covered(tmp_path):
+    """A servo whose velocity is differenced encoder counts; 10 runs of each experiment,
+    no low-velocity experiment (the issue's "real servo").
+
+    Every value written is physically plausible, its uncertainty covers an independent
+    per-run analysis of the same CSVs (the pooled value within 3 of its standard errors
+    of the independent runs' mean, and the standard error not below that mean's own),
+    and what the logs cannot determine (vs: no low-velocity log; sigma0: the presliding
+    spans no count) is reported as not identified. Measured (seed 0): J -0.2 %, Fc
+    +1.1 % both ways, sigma2 +0.0 %, Fs_pos -1.8 %, Fs_neg -1.5 % (a lower bound, said).
+    """
+    recs = F.rig_set_for(tmp_path / "csv", F.SERVO, seed=0)
+    logs = []
+    for csv, mp, _, _ in recs:
+        o = tmp_path / f"{csv.stem}.h5"
+        r = CliRunner().invoke(main, ["import", str(csv), "--mapping", str(mp), "-o", str(o)])
+        assert r.exit_code == 0, r.output
+        logs.append(str(o))
+    doc, out = _identify(tmp_path, logs)
+    plant, se = doc["plant"], doc["uncertainty"]
+    assert plant["Fc_pos"] > 0 and plant["Fc_neg"] > 0 and plant["J"] > 0
+    assert plant["Fs_pos"] >= plant["Fc_pos"] and plant["Fs_neg"] >= plant["Fc_neg"]
+    assert "no low-velocity" in doc["not_identified"]["vs"]
+    assert "sigma0" in doc["not_identified"] and "sigma1" in doc["not_identified"]
+    assert "Fs" in doc["caveats"]  # without vs the ramps give a lower bound, said so
+    assert sorted(doc["fit"]) == sorted(logs)  # [fit] for every log, with its stand-ins
+    for path, f in doc["fit"].items():
+        assert "vs not identified" in f["stand_ins"] and "sigma0" in f["stand_ins"], f
+        if "gross_sliding" in path:
+            assert f["nrmse_v"] < 0.1, (path, f)
+    ind = _independent_servo(recs)
+    for key, vals in ind.items():
+        assert len(vals) == 10, key
+        m, sem = float(np.mean(vals)), float(np.std(vals, ddof=1) / math.sqrt(len(vals)))
+        assert abs(plant[key] - m) <= 3 * math.hypot(se[key], sem), (key, plant[key], m, se[key])
+        assert se[key] >= 0.5 * sem, (key, se[key], sem)
+    t = F.SERVO.truth
+    for key, tol in (("J", 0.05), ("Fc_pos", 0.05), ("Fc_neg", 0.05), ("sigma2", 0.05),
+                     ("Fs_pos", 0.05), ("Fs_neg", 0.05)):
+        assert abs(_err(doc, key, getattr(t, key))) < tol, (key, _err(doc, key, getattr(t, key)))

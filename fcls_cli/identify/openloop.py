@@ -6,7 +6,8 @@ without knowing the controller:
 
 - :class:`OpenLoopSlips`: every slip that starts from a stuck state (position
   constant, the bristles holding the torque, ``z = Km u / sigma0``) is simulated over
-  the slip and compared with the logged encoder position. The slips' error has its
+  the slip, and the moments at which it passes a quarter, half and three quarters of
+  the logged travel are compared with the logged ones. The slips' error has its
   minimum at the plant's (Fs, vs); with Fs(vs) from the ramps' breakaway moments it is
   minimised over vs alone (same interface as :class:`.shooting.SlipWindows`).
 - :func:`fit_windows`: the identified plant over windows of ``FIT_WINDOW_S`` that each
@@ -25,10 +26,13 @@ from fcls_cli.model.plant import N_LOAD, builtin_load, open_loop
 
 STUCK_SAMPLES = 10  # a stuck state lasts this many samples ...
 STUCK_COUNTS = 1  # ... within this many encoder counts
-MAX_SLIP_S = 0.2  # a slip window ends when the stick is stuck again, or after this long
-END_PAD = 5  # samples kept after the slip re-sticks
+MAX_SLIP_S = 0.8  # a slip is followed until the next stuck state (plus a margin) or this long
+SLIP_MARGIN_S = 0.2  # s followed past the next stuck state
+MIN_TRAVEL_COUNTS = 20  # a creep that travels less than this is not a slip
+TRAVEL_FRACTIONS = (0.25, 0.5, 0.75)  # the slip's travel is timed at these fractions
 KEEP_FRACTION = 0.8  # the error is the mean over the best-fitting slips
 MIN_SLIPS = 3
+MAX_SLIPS = 120  # slips simulated at most (every k-th of them: spread over all the runs)
 FIT_WINDOW_S = 0.5
 
 
@@ -47,12 +51,13 @@ def _z_at_rest(plant, T):
     return min(max(T / s0, -lim), lim)
 
 
-def stuck_mask(x_m, v, resolution, dt):
+def stuck_mask(x_m, v, resolution, dt, trust_velocity=True):
     """Samples that end a stuck run of ``STUCK_SAMPLES``: velocity small, encoder still.
 
     Small: below 2 % of the run's speed (its 99th percentile) or two counts over the
     run; still: the encoder spans at most ``STUCK_COUNTS`` counts plus what that speed
-    would travel.
+    would travel. With ``trust_velocity=False`` (a noisy velocity sensor, whose estimate
+    is never small) the encoder alone decides.
     """
     from numpy.lib.stride_tricks import sliding_window_view
 
@@ -62,17 +67,44 @@ def stuck_mask(x_m, v, resolution, dt):
         return np.zeros(n, bool)
     vmax = float(np.quantile(np.abs(v), 0.99)) or 1.0
     vthr = max(0.02 * vmax, 2.0 * resolution / (w * dt))
-    slow = np.abs(v) < vthr
-    slow_run = np.convolve(slow.astype(float), np.ones(w), mode="full")[:n] >= w - 0.5
+    if trust_velocity:
+        slow = np.abs(v) < vthr
+        slow_run = np.convolve(slow.astype(float), np.ones(w), mode="full")[:n] >= w - 0.5
+        allow = STUCK_COUNTS * resolution + vthr * w * dt
+    else:
+        slow_run = np.ones(n, bool)
+        allow = STUCK_COUNTS * resolution
     win = sliding_window_view(np.asarray(x_m, float), w)
     span = win.max(axis=1) - win.min(axis=1)
     still = np.zeros(n, bool)
-    still[w - 1:] = span <= STUCK_COUNTS * resolution + vthr * w * dt
+    still[w - 1:] = span <= allow
     return slow_run & still
+
+
+def _crossing(x, level):
+    """The fractional sample index where ``x`` first exceeds ``level`` (None if never)."""
+    i = np.flatnonzero(x > level)
+    if not len(i):
+        return None
+    i = int(i[0])
+    if i == 0:
+        return 0.0
+    return i - 1 + (level - x[i - 1]) / (x[i] - x[i - 1])  # linear between the samples
 
 
 class OpenLoopSlips:
     """The slips from stuck states in some runs, re-simulated open loop with the logged u.
+
+    Each slip starts at the last sample of a stuck state (encoder still; the bristles
+    holding the logged torque, ``z = Km u / sigma0``) and is followed until the next
+    stuck state plus ``SLIP_MARGIN_S`` (at most ``MAX_SLIP_S``). Its error is *when* the
+    stick travels: the times at which the simulated position passes
+    ``TRAVEL_FRACTIONS`` of the logged slip's travel, against the logged times, relative
+    to the slip's length. Open loop, a position error is a poor measure: the logged
+    torque came from a controller that reacted to the real motion, so a slip simulated a
+    few samples early or late drifts away, and its position error no longer depends on
+    the friction. The moments of travel do: the stick lingers near ``vs`` before it
+    accelerates (slower for a larger vs), and the breakaway moment is set by Fs.
 
     Parameters
     ----------
@@ -83,56 +115,64 @@ class OpenLoopSlips:
 
     def __init__(self, runs, km):
         self.km = km
-        self.items = []  # (run, k0, k1)
+        self.items = []  # (run, k0, k1, direction, travel, logged crossing times)
         for e in runs:
             s = e.log.signals
             dt = float(s["t"][1] - s["t"][0])
             n = len(s["t"])
-            held = stuck_mask(s["x_m"], e.v, e.resolution, dt)
-            max_n = int(MAX_SLIP_S / dt)
-            k = 1
-            while k < n - 2:
-                if held[k] and not held[k + 1]:
-                    j = k + 1
-                    while j < n - 1 and j - k < max_n and not held[j]:
-                        j += 1
-                    # the re-stick shows only STUCK_SAMPLES later: end there, plus a few
-                    j = min(n, j - STUCK_SAMPLES + END_PAD + 1) if held[j] else j + 1
-                    if j - k > 5:
-                        self.items.append((e, k, j))
-                    k = j
-                k += 1
+            x_m = np.asarray(s["x_m"], float)
+            held = stuck_mask(x_m, e.v, e.resolution, dt, trust_velocity=not e.noisy)
+            starts = np.flatnonzero(held[:-1] & ~held[1:])
+            starts = starts[starts >= 1]
+            max_n, pad = int(MAX_SLIP_S / dt), int(SLIP_MARGIN_S / dt)
+            res = e.resolution if e.resolution > 0 else 1e-6
+            for j, k0 in enumerate(starts):
+                nxt = int(starts[j + 1]) if j + 1 < len(starts) else n
+                k1 = int(min(n, k0 + max_n, nxt + pad))
+                if k1 - k0 < 10:
+                    continue
+                rel = x_m[k0:k1] - x_m[k0]
+                d = float(np.sign(rel[int(np.argmax(np.abs(rel)))]))
+                travel = float(np.max(d * rel))
+                if travel < MIN_TRAVEL_COUNTS * res:
+                    continue
+                logged = [_crossing(d * rel, f * travel) for f in TRAVEL_FRACTIONS]
+                # simulated no further than twice the logged moments (later is "late")
+                k1 = min(k1, k0 + int(math.ceil(2.0 * max(logged))) + 10)
+                self.items.append((e, int(k0), int(k1), d, travel, logged))
+        if len(self.items) > MAX_SLIPS:
+            step = len(self.items) / MAX_SLIPS
+            self.items = [self.items[int(i * step)] for i in range(MAX_SLIPS)]
         if len(self.items) < MIN_SLIPS:
             raise ValueError(f"only {len(self.items)} slips from a stuck state (need "
                              f"{MIN_SLIPS})")
-        self.windows = [(k0, k1) for _, k0, k1 in self.items]
-        # a clean velocity sensor: compare velocity (sharper); else the encoder position
-        self.by_position = any(e.noisy for e, _, _ in self.items)
-        if self.by_position:
-            ref = [e.log.signals["x_m"][a:b] - e.log.signals["x_m"][a] for e, a, b in self.items]
-        else:
-            ref = [e.v[a:b] for e, a, b in self.items]
-        self.scale = max(float(np.mean(np.concatenate(ref) ** 2)), 1e-30)
+        self.windows = [(k0, k1) for _, k0, k1, *_ in self.items]
+        self.by_position = True
         self._lp = np.zeros(N_LOAD)
 
     def errors(self, plant):
-        """Mean squared error per slip, relative to the slips' mean square.
-
-        In velocity (the smoothed estimate) where every run's velocity sensor is clean,
-        else in encoder position (relative to the slips' mean square travel).
-        """
+        """Per slip: mean squared timing error of its travel, relative to its length."""
         p = _pack(plant)
         out = np.empty(len(self.items))
-        for i, (e, k0, k1) in enumerate(self.items):
+        for i, (e, k0, k1, d, travel, logged) in enumerate(self.items):
             s = e.log.signals
             dt = float(s["t"][1] - s["t"][0])
             u = np.ascontiguousarray(s["u"][k0:k1], dtype=float)
             st = np.array([s["x_m"][k0], 0.0, _z_at_rest(plant, self.km * s["u"][k0 - 1]), 0.0])
             sim = np.zeros((k1 - k0, 3))
             open_loop(p, u, dt, builtin_load, self._lp, st, sim)
-            err = (sim[:, 0] - s["x_m"][k0:k1]) if self.by_position else (sim[:, 1] - e.v[k0:k1])
-            out[i] = float(np.mean(err * err)) if np.all(np.isfinite(err)) else np.inf
-        return out / self.scale
+            xs = d * (sim[:, 0] - s["x_m"][k0])
+            if not np.all(np.isfinite(xs)):
+                out[i] = np.inf
+                continue
+            n = k1 - k0
+            err = 0.0
+            for f, t_log in zip(TRAVEL_FRACTIONS, logged, strict=True):
+                t_sim = _crossing(xs, f * travel)
+                t_sim = n if t_sim is None else t_sim  # never got there: the whole slip late
+                err += ((t_sim - t_log) / n) ** 2
+            out[i] = err / len(TRAVEL_FRACTIONS)
+        return out
 
     def aggregate(self, errors):
         """Mean of the best-fitting KEEP_FRACTION of the slips (inf if any diverged)."""

@@ -31,9 +31,12 @@ SETTLE_EFOLDS = 30.0 # step 1: bristle e-fold distances (Fc/sigma0) to skip afte
 II_ITERATIONS, II_TOL = 8, 0.03  # step 3's correction by simulation: iterations, tolerance
 VS_RANGE = (1e-4, 1.0)  # rad/s: where the multiple-shooting fit looks for vs
 SHOOT_NODES, SHOOT_GRID, SHOOT_RAMPS = 9, 41, 2  # Fs(vs) nodes, vs grid, ramps matched
+SHOOT_GRID_OPEN = 21  # the open-loop slips' grid (x1.6 steps: the walk refines it)
 SHOOT_HORIZON = 30  # samples simulated past each ramp's measured breakaway
 SHOOT_STEP, SHOOT_WALK = 1.47, 8  # exact search: step factor in vs, most steps walked
-SHOOT_CONTRAST = 0.1  # the minimum must lie this far below the error at vs x/÷ SHOOT_STEP
+SHOOT_CONTRAST = 0.15  # the minimum must lie this far below the error at vs x/÷ SHOOT_STEP
+OPEN_SHARE, OPEN_RESAMPLES = 0.95, 400  # open-loop slips: the minimum must stay lowest in
+# this share of the slips resampled with replacement
 STEP1_WINDOW = 50  # samples: step 1's integrated form where the velocity estimate is noisy
 NOISY_TACHO = 5e-3  # rad/s: above this tacho noise, steps 2 and 3 avoid the acceleration
 UNITS = {p.name: p.units for p in PLANT}
@@ -118,6 +121,28 @@ def _runs_of(log):
     """The runs a log holds (several when import joined several files)."""
     split = getattr(log, "split_runs", None)
     return split() if split is not None else [log]
+
+
+def _minimum_share(wins, plants, rng, reps=OPEN_RESAMPLES):
+    """Share of bootstrap resamples of the slips in which ``plants[0]`` fits best.
+
+    ``plants`` = (at the minimum, at vs / SHOOT_STEP, at vs * SHOOT_STEP); a neighbour
+    that cannot be simulated (None) never wins. The minimum is "singled out" when it
+    stays lower than both neighbours in most resamples: a statistical test of the dip
+    against the slips' own spread, where the open-loop error has a floor set by model
+    error (the friction varies from run to run) that a fixed contrast would misjudge.
+    """
+    errs = [wins.errors(p) if p is not None else None for p in plants]
+    if errs[0] is None or not np.all(np.isfinite(errs[0])):
+        return 0.0
+    n = len(errs[0])
+    wins_ = 0
+    for _ in range(reps):
+        idx = rng.integers(0, n, n)
+        c0 = wins.aggregate(errs[0][idx])
+        rest = [wins.aggregate(e[idx]) for e in errs[1:] if e is not None]
+        wins_ += all(c0 < c for c in rest)
+    return wins_ / reps
 
 
 def load_experiments(paths, forced=None):
@@ -521,7 +546,8 @@ def identify(paths, experiment=None, assume=None, options=None):
             raise ValueError("the ramps' breakaway moments cannot be matched over the vs range")
         lv = np.log(nodes[ok])
         fs_of = PchipInterpolator(lv, np.log([fs_nodes[i] for i in ok]), axis=0)
-        grid = np.geomspace(nodes[ok[0]], nodes[ok[-1]], SHOOT_GRID)
+        grid = np.geomspace(nodes[ok[0]], nodes[ok[-1]],
+                            SHOOT_GRID if kind == "closed" else SHOOT_GRID_OPEN)
         cost = np.array([wins.cost(at(v, tuple(np.exp(fs_of(math.log(v)))))) for v in grid])
         exact = {}
 
@@ -553,8 +579,9 @@ def identify(paths, experiment=None, assume=None, options=None):
         how = ("closed loop, multiple shooting, " + ("encoder position error, best "
                f"{shooting.KEEP_FRACTION:.0%} of the slips" if wins.by_position else
                "velocity error")) if kind == "closed" else (
-               "open loop with the logged torque, encoder position error, best "
-               f"{openloop.KEEP_FRACTION:.0%} of the slips")
+               "open loop with the logged torque, the moments the slips pass "
+               + "/".join(f"{f:.0%}" for f in openloop.TRAVEL_FRACTIONS)
+               + f" of their travel, best {openloop.KEEP_FRACTION:.0%} of the slips")
         exp_name = "cosine_position" if r3 else "torque_ramps"
         src = (f"step 3: {where} ({exp_name}), {len(wins.windows)} slips from stuck "
                f"states re-simulated ({how}), Fs from the ramps' "
@@ -562,18 +589,29 @@ def identify(paths, experiment=None, assume=None, options=None):
                f"{min(left, right):.3g} at vs x/÷ {SHOOT_STEP:g}")
         diag = {"shoot_vs": grid, "shoot_cost": cost, "shoot_exact": dict(exact)}
         inside = lg_lo < g < lg_hi
-        sharp = np.isfinite(c_min) and c_min < SHOOT_CONTRAST * min(left, right)
+        if kind == "closed":
+            sharp = np.isfinite(c_min) and c_min < SHOOT_CONTRAST * min(left, right)
+            test = ""
+        else:  # open loop: the timing error's floor is model error (run-to-run friction)
+            share = _minimum_share(wins, [at(math.exp(x), exact[round(x, 12)][1]) if
+                                          exact[round(x, 12)][1] else None
+                                          for x in (r.x, g - step, g + step)], rng)
+            sharp = np.isfinite(c_min) and share >= OPEN_SHARE
+            test = f"; lowest in {share:.0%} of the slips resampled, need {OPEN_SHARE:.0%}"
+            src += test
         if not (fs and inside and sharp):
             why = (f"the slips of the {exp_name} runs do not single out a vs (error "
                    f"{c_min:.3g} at best, {min(left, right):.3g} at x/÷ {SHOOT_STEP:g}"
+                   + test
                    + ("" if inside else f", at the edge of {grid[0]:.3g}..{grid[-1]:.3g} "
                       "rad/s") + ")")
             return steps.StepResult(3, "vs from low-velocity motion", "ran", estimates={
                 "vs": steps.Estimate("vs", None, None, "rad/s", src, identified=False,
                                      reason=why)}, diagnostics=diag), None
         # uncertainty: the slips resampled, the vertex of a parabola through three points
-        h = 0.05
-        pts = [vs * (1 - h), vs, vs * (1 + h)]
+        h = 0.05  # open loop the timing error is rugged on that scale: the walk's steps
+        pts = ([vs * (1 - h), vs, vs * (1 + h)] if kind == "closed"
+               else [vs / SHOOT_STEP, vs, vs * SHOOT_STEP])
         fs_pts = [fs_matched_at(pts[0], plant) or fs, fs,  # fs: the match at vs
                   fs_matched_at(pts[2], plant) or fs]
         per = np.array([wins.errors(at(v, f)) for v, f in zip(pts, fs_pts, strict=True)])
@@ -883,11 +921,10 @@ def validate(result, exps):
     """
     from fcls_cli.loop import simulate
 
-    p = result.plant()
     runs = [e for name in EXPERIMENTS for e in exps.get(name, [])]
-    if any(k not in p for k in PARAMS):
-        return {e.path: {"skipped": "the plant is not complete (see not_identified)"}
-                for e in runs}
+    p, stand_ins = fit_plant(result)
+    if isinstance(p, str):
+        return {e.path: {"skipped": p} for e in runs}
     out = {}
     for e in runs:
         base = experiment_config(e, p)
@@ -905,7 +942,47 @@ def validate(result, exps):
         denom = float(np.sqrt(np.mean(meas ** 2))) or 1.0
         out[e.path] = {"nrmse_v": float(np.sqrt(np.mean(err ** 2)) / denom),
                        "experiment": e.name}
+    if stand_ins:
+        for entry in out.values():
+            entry["stand_ins"] = stand_ins
     return out
+
+
+def fit_plant(result):
+    """The plant ``[fit]`` simulates: the identified one, stand-ins for what is not.
+
+    Returns ``(plant, stand_ins)``, ``stand_ins`` a sentence naming every value that was
+    not identified and what stood in for it ("" if none), or ``(reason, "")`` if J, Fc,
+    sigma2 or Km is missing (nothing can stand in for them). Decision: the fit of a log
+    is always reported when the gross-sliding part is known, so a lab sees how well the
+    plant it has explains every log; the stand-ins say what the fit could not test.
+    - no vs (or no Fs): ``Fs = Fc`` per direction (no Stribeck rise: what the logs
+      could not determine is left out, not guessed);
+    - no sigma0: the step-4 bound (the stiffest bristles the encoder could not resolve)
+      or, without one, bristles that deflect 1e-5 rad at Fc; sigma1 by the damping rule.
+    """
+    p = dict(result.plant())
+    core = [k for k in ("Km", "J", "Fc", "sigma2") if k not in p]
+    if core:
+        return f"{', '.join(core)} not identified: no plant to simulate", ""
+    said = []
+    if "vs" not in p or "Fs" not in p:
+        for d in ("", "_pos", "_neg"):
+            if "Fc" + d in p:
+                p["Fs" + d] = p["Fc" + d]
+        p["vs"] = 1.0  # with Fs = Fc the Stribeck term is zero: vs has no effect
+        said.append("Fs = Fc (vs not identified: no Stribeck rise)")
+    if "sigma0" not in p:
+        s4 = next((st for st in result.steps if st.step == 4), None)
+        rough = s4.diagnostics.get("rough_sigma0") if s4 else None
+        p["sigma0"] = float(rough) if rough else p["Fc"] / 1e-5
+        said.append(f"sigma0 = {p['sigma0']:.3g} N m/rad ("
+                    + ("the step-4 bound" if rough else "bristles deflecting 1e-5 rad at Fc")
+                    + ")")
+    if "sigma1" not in p:
+        p["sigma1"] = max(2.0 * math.sqrt(p["sigma0"] * p["J"]) - p["sigma2"], 0.0)
+        said.append(f"sigma1 = {p['sigma1']:.3g} N m s/rad (damping rule)")
+    return p, ("not identified, stood in: " + "; ".join(said)) if said else ""
 
 
 def to_toml_doc(result, command=""):

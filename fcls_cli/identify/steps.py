@@ -318,30 +318,41 @@ def step2(t, u, x_m, a, km, J, resolution, band_counts=3, elastic=0.0, rng=None,
     segs = ramp_segments(u)
     # a lab's ramp may be released once the stick has moved a set distance: the band
     # must lie inside the farthest travel of any ramp (half of it), or nothing breaks
-    travel = [float(np.max(np.abs(x_m[i0:i1] - np.median(x_m[max(0, i0 - 50):i0 + 1]))))
+    travel = [float(np.max(np.abs(x_m[i0:min(len(x_m), i1 + RELEASE_LOOKAHEAD)]
+                                  - np.median(x_m[max(0, i0 - 50):i0 + 1]))))
               for i0, i1 in segs]
     if travel and band > 0.5 * max(travel) and resolution > 0 \
             and max(travel) > 5 * band_counts * resolution:
         band = max(band_counts * resolution, 0.5 * max(travel), 1e-9)
+    elif travel and resolution > 0 and band >= max(travel) > band_counts * resolution:
+        # released on a few counts (a stiff servo): the lab's own band is the evidence,
+        # the bristles' allowance (from a rough sigma0 bound) cannot exceed it
+        band = band_counts * resolution
     F = km * u - J * a
     per_dir = {1.0: [], -1.0: []}
     rows = []
     for i0, i1 in segs:
         sign = float(np.sign(np.mean(u[i0:i1])))
         x0 = float(np.median(x_m[max(0, i0 - 50):i0 + 1]))
-        moved = np.flatnonzero(np.abs(x_m[i0:i1] - x0) > band)
+        # a lab that releases the ramp once the stick has moved sees the motion one
+        # sample late: the crossing may be on the first samples after the ramp
+        moved = np.flatnonzero(np.abs(x_m[i0:min(len(x_m), i1 + RELEASE_LOOKAHEAD)] - x0)
+                               > band)
         if len(moved) == 0:
             rows.append((t[i0], sign, None, float(np.max(np.abs(F[i0:i1])))))
             continue
         k = i0 + int(moved[0])
+        # the torque that broke it: the ramp's highest up to the detection, not the
+        # release's (a sample-averaged u is half-way down on the ramp's last sample)
+        kk = i0 + int(np.argmax(sign * u[i0:min(k, i1 - 1) + 1]))
         if noisy and Fc is not None:
-            a_slide = max((sign * km * u[k] - Fc) / J, 1e-12)
+            a_slide = max((sign * km * u[kk] - Fc) / J, 1e-12)
             back = int(round(math.sqrt(2.0 * band / a_slide) / (t[1] - t[0])))
-            fs = float(sign * km * u[max(i0, k - back)])
+            fs = float(sign * km * u[max(i0, kk - back)])
             per_dir[sign].append(fs)
             rows.append((t[i0], sign, fs, float(t[k])))
             continue
-        j = i0 + int(np.argmax(sign * F[i0:k + 1]))
+        j = i0 + int(np.argmax(sign * F[i0:min(k, i1 - 1) + 1]))
         fs = float(sign * F[j])
         per_dir[sign].append(fs)
         rows.append((t[i0], sign, fs, float(t[k])))
@@ -355,6 +366,9 @@ def step2(t, u, x_m, a, km, J, resolution, band_counts=3, elastic=0.0, rng=None,
     out = _fs_estimates(all_fs, per_dir, src, rows, band)
     out.estimates["Fs"].caveat = FS_PEAK_CAVEAT  # step2_matched's value replaces it
     return out
+
+
+RELEASE_LOOKAHEAD = 3  # samples after a ramp's end searched for its breakaway
 
 
 def _crossing(x, x0, level):
