@@ -282,7 +282,7 @@ class SimulationResult(Log):
         """Reversal metrics of the run (default options), computed once."""
         if getattr(self, "_metrics", None) is None:
             s = self.signals
-            self._metrics = run_metrics(s["t"], s["v_ref"], s["v_m"])
+            self._metrics = run_metrics(s["t"], s["v_ref"], s["v_m"], a_ref=s.get("a_ref"))
         return self._metrics
 
 
@@ -435,7 +435,8 @@ def simulate(cfg, reference=None, comp_state=None, load=None, progress=None, chu
     analysis, analysis_units = {}, {}
     rm = None
     if done > 1:
-        rm = run_metrics(signals["t"], signals["v_ref"], signals["v_m"], period=ref.period)
+        rm = run_metrics(signals["t"], signals["v_ref"], signals["v_m"], period=ref.period,
+                         a_ref=signals["a_ref"], duration=cfg["run"]["duration"])
         if rm.per_period:
             analysis["period_t"] = np.array([r["t"] for r in rm.per_period])
             analysis["period_bump"] = np.array([r["bump"] for r in rm.per_period])
