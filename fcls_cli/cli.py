@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 import sys
 
 import click
@@ -287,12 +288,22 @@ Examples:
               help="|v_m| below this while |v_ref| is above it counts as stuck, rad/s.")
 @click.option("--warmup", type=float, default=0.5, show_default=True,
               help="Fraction of each run whose reversals are warm-up (excluded).")
+@click.option("--corner", type=click.Choice(["clip", "keep"]), default="clip",
+              show_default=True,
+              help="clip: end each window before the reference's next corner (a jump of "
+                   "a_ref); keep: the full window, and say where a corner falls inside it.")
+@click.option("--ci-level", type=float, default=0.95, show_default=True,
+              help="Confidence level of the bootstrap intervals.")
+@click.option("--resamples", type=int, default=2000, show_default=True,
+              help="Bootstrap resamples of the reversals.")
+@click.option("--seed", type=int, default=1, show_default=True,
+              help="Seed of the bootstrap.")
 @click.option("--figures", "figures_dir", type=click.Path(file_okay=False),
               help="Also write every figure as PNG into this directory.")
 @click.option("--force", is_flag=True, help="Overwrite existing outputs.")
 @click.pass_obj
 def report(v, logs, out, json_path, csv_path, baseline, title, thesis, pre, post,
-           stuck_threshold, warmup, figures_dir, force):
+           stuck_threshold, warmup, corner, ci_level, resamples, seed, figures_dir, force):
     """Compare the reversal bump across compensators in a self-contained HTML report.
 
     LOGS are log files or directories (every *.h5 in them). Logs are grouped by
@@ -304,8 +315,11 @@ def report(v, logs, out, json_path, csv_path, baseline, title, thesis, pre, post
 
     if pre < 0 or post <= 0 or stuck_threshold < 0 or not 0.0 <= warmup < 1.0:
         raise UsageError("--pre >= 0, --post > 0, --stuck-threshold >= 0, 0 <= --warmup < 1")
-    options = MetricOptions(pre=pre, post=post, stuck_threshold=stuck_threshold, warmup=warmup)
-    command = " ".join(["fcls", *sys.argv[1:]]) if sys.argv else "fcls report"
+    if not 0.0 < ci_level < 1.0 or resamples < 100:
+        raise UsageError("0 < --ci-level < 1 and --resamples >= 100")
+    options = MetricOptions(pre=pre, post=post, stuck_threshold=stuck_threshold, warmup=warmup,
+                            corner=corner, level=ci_level, resamples=resamples, seed=seed)
+    command = shlex.join(["fcls", *sys.argv[1:]]) if sys.argv else "fcls report"
     rep = make_report(logs, out, json_path, csv_path, baseline, options, title, command, thesis,
                       force, figures_dir=figures_dir)
     v.result(f"wrote {out}: {len(rep.inputs)} logs in {len(rep.scenarios)} scenario(s)")
@@ -318,6 +332,8 @@ def report(v, logs, out, json_path, csv_path, baseline, title, thesis, pre, post
                 line += f"  factor {e.factor:.3g}"
             if e.diverged:
                 line += f"  {e.diverged}"
+            elif e.flagged:
+                line += f"  flagged: {'; '.join(e.flags)}"
             v.result(line)
         for label, reason in getattr(sc, "not_run", {}).items():
             v.result(f"  [{sc.index}] {label:<16} not run: {reason}")

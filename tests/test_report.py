@@ -143,15 +143,33 @@ def test_report_in_a_real_browser(logs):
     opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
     driver = webdriver.Chrome(service=Service(shutil.which("chromedriver")), options=opts)
     try:
+        driver.set_window_size(900, 1000)
         driver.get(Path("browser.html").resolve().as_uri())
+        driver.save_screenshot("browser.png")
         widths = driver.execute_script(
             "return Array.from(document.images).map(i => i.complete ? i.naturalWidth : 0)")
+        page = driver.execute_script("return document.documentElement.clientWidth")
+        rights = driver.execute_script(
+            "return Array.from(document.images).map(i => i.getBoundingClientRect().right)")
         rows = driver.execute_script(
             "return Array.from(document.querySelectorAll('table.summary'))"
             ".map(t => t.tBodies[0].rows.length)")
+        # every table fits the page or scrolls inside its own box
+        tables = driver.execute_script(
+            "return Array.from(document.querySelectorAll('table.summary, table.health'))"
+            ".map(t => { const b = t.parentElement; return [t.getBoundingClientRect().right,"
+            " b.getBoundingClientRect().right, getComputedStyle(b).overflowX]; })")
+        scroll = driver.execute_script("return document.documentElement.scrollWidth")
         errors = [e for e in driver.get_log("browser") if e["level"] in ("SEVERE", "ERROR")]
     finally:
         driver.quit()
     assert not errors, errors
+    assert Path("browser.png").stat().st_size > 0
     assert widths and all(w > 0 for w in widths)
+    expected = sum(len(sc.figures) for sc in rep.scenarios)
+    assert len(widths) == expected and expected >= 8  # every figure drawn is in the page
+    assert all(r <= page + 0.5 for r in rights), (rights, page)
+    for t_right, box_right, overflow in tables:
+        assert box_right <= page + 0.5 and (t_right <= page + 0.5 or overflow == "auto")
+    assert scroll <= page + 0.5  # nothing makes the page itself scroll sideways
     assert rows == [len(sc.entries) for sc in rep.scenarios] == [3, 1]

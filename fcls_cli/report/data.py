@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
+import re
+import zlib
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +25,13 @@ from fcls_cli import log as logmod
 from fcls_cli.compensators import COMPENSATORS
 from fcls_cli.config import SECTIONS
 from fcls_cli.errors import DataError
-from fcls_cli.metrics import MetricOptions, run_metrics
+from fcls_cli.health import HealthThresholds, failures, run_health
+from fcls_cli.metrics import (
+    MetricOptions,
+    bootstrap_ratio_ci,
+    evaluated_values,
+    run_metrics,
+)
 
 ENVELOPE_BINS = 1500
 SCATTER_POINTS = 4000
@@ -33,6 +41,15 @@ ZOOM_CANDIDATES = 8  # reversal windows kept per log for the zoom figure
 NEAR_ZERO = 4.0  # rad/s: the compensation figure's low-velocity panel
 # controller keys that define the PI loop (comp_rate is how a compensator is evaluated)
 PI_KEYS = ("K", "tau_I", "anti_windup", "tame_I", "u_min", "u_max", "delay", "Kx")
+# fixed colours: one per compensator, the same in every report; a variant (a label that
+# is not a compensator's name) gets one of VARIANT_COLORS by a hash of its label
+COMPENSATOR_COLORS = {
+    "none": "#222222", "fixed": "#8c564b", "coulomb": "#1f77b4", "lugre1": "#2ca02c",
+    "lugre4": "#d62728", "lugre4_robust": "#9467bd", "lfffc": "#ff7f0e", "lfffc2": "#e377c2",
+}
+VARIANT_COLORS = ("#17becf", "#bcbd22", "#7f7f7f", "#aec7e8", "#ffbb78", "#98df8a",
+                  "#ff9896", "#c5b0d5", "#c49c94", "#f7b6d2", "#dbdb8d", "#9edae5",
+                  "#393b79", "#637939", "#8c6d31", "#843c39", "#7b4173", "#3182bd")
 PLANT_KEYS = ("J", "Km", "Fc", "Fs", "vs", "sigma0", "sigma1", "sigma2", "Fc_pos", "Fc_neg",
               "Fs_pos", "Fs_neg", "vs_pos", "vs_neg", "sigma2_pos", "sigma2_neg", "model")
 
@@ -82,6 +99,46 @@ class RunEntry:
     replay_of: str | None = None  # "replay of rig log FILE (run N) on the plant ..."
     assumed: str | None = None  # what a rig log's replay assumed
     not_run: dict = field(default_factory=dict)  # label -> reason (from the replay record)
+    health: list = field(default_factory=list)  # Check objects (fcls_cli.health)
+    factor_ci: tuple | None = None  # bootstrap interval of the factor
+    factor_true: float | None = None  # the factor on the true velocity's bumps
+    factor_dir: dict = field(default_factory=dict)  # "+"/"-" -> (factor, lo, hi)
+    color: str = "#000000"
+    corners: int = 0  # evaluated reversals whose window holds a reference corner
+
+    @property
+    def flags(self):
+        """Why the run is flagged (failed health checks), one text each."""
+        return failures(self.health)
+
+    @property
+    def flagged(self):
+        """Whether the run failed a health check (or stopped)."""
+        return bool(self.flags)
+
+    @property
+    def health_cells(self):
+        """The health table's cells: column -> ``(value, failed)`` or None.
+
+        ``estimate trend`` and ``estimate growth`` are the worst over the run's
+        estimates; values are fractions (saturation, beyond range, trend) or ratios.
+        """
+        cols = {"saturation": None, "beyond_range": None, "estimate trend": None,
+                "estimate growth": None, "learning curve": None, "moved": None}
+        for c in self.health:
+            col = ("estimate trend" if c.name.startswith("estimate ") else
+                   "estimate growth" if c.name.startswith("growth ") else c.name)
+            if col not in cols:
+                continue
+            old = cols[col]
+            if old is None or (c.failed, c.value) > (old[1], old[0]):
+                cols[col] = (c.value, c.failed)
+        return cols
+
+    @property
+    def shown_label(self):
+        """The label as the figures show it: flagged runs say so."""
+        return f"{self.label} [flagged]" if self.flagged else self.label
 
     @property
     def diverged(self):
@@ -95,7 +152,7 @@ class RunEntry:
         """A summary statistic of a metric, or None."""
         src = self.metrics["by_direction"][direction] if direction else self.metrics["summary"]
         s = src.get(metric)
-        return None if s is None else s[key]
+        return None if s is None else s.get(key)
 
 
 @dataclass
@@ -114,6 +171,18 @@ class Scenario:
     thesis: dict = field(default_factory=dict)
     replays: list = field(default_factory=list)  # what the runs replay, one line each
     not_run: dict = field(default_factory=dict)  # label -> why it was not run
+    ranking: list = field(default_factory=list)  # "A is better than B" statements
+    has_true: bool = False  # some run has bumps on the true velocity
+
+    @property
+    def flagged(self):
+        """``(label, reasons)`` of every flagged run."""
+        return [(e.label, e.flags) for e in self.entries if e.flagged]
+
+    @property
+    def healthy(self):
+        """The runs that passed every health check."""
+        return [e for e in self.entries if not e.flagged]
 
 
 @dataclass
@@ -128,15 +197,24 @@ class Report:
     generated_utc: str
     options: MetricOptions
     notes: list = field(default_factory=list)
+    thresholds: HealthThresholds = field(default_factory=HealthThresholds)
+
+
+def natural_key(path):
+    """Sort key that orders ``g1, g3, g10, g100`` (numbers in names by value)."""
+    p = Path(path)
+    return ([int(part) if part.isdigit() else part for part in re.split(r"(\d+)", p.stem)],
+            p.suffix)
 
 
 def expand_inputs(paths):
-    """Files as given; a directory means every ``*.h5`` in it (sorted)."""
+    """Files in the order given; a directory means every ``*.h5`` in it, in natural
+    order (``g1, g3, g10``)."""
     out = []
     for p in paths:
         p = Path(p)
         if p.is_dir():
-            logs = sorted(p.glob("*.h5"))
+            logs = sorted(p.glob("*.h5"), key=natural_key)
             if not logs:
                 raise DataError(f"{p}: directory holds no logs (*.h5)")
             out += logs
@@ -305,13 +383,17 @@ def _diff(a, b, prefix=""):
     return out
 
 
-def entry_from_log(path, options):
+def entry_from_log(path, options, thresholds=HealthThresholds()):
     """Read one log and reduce it to a RunEntry with its PlotData."""
     log = logmod.read_log(path)
     log.require(["v_ref", "v_m"], "for the reversal analysis")
     s = log.signals
     t, v_ref, v_m = s["t"], s["v_ref"], s["v_m"]
-    rm = run_metrics(t, v_ref, v_m, options)
+    cfg = log.config or {}
+    planned = cfg.get("run", {}).get("duration")
+    planned = float(planned) if isinstance(planned, int | float) and planned > 0 else None
+    rm = run_metrics(t, v_ref, v_m, options, v_true=s.get("v"), a_ref=s.get("a_ref"),
+                     duration=planned)
     name = log.attrs.get("compensator") or "none"
     label = log.attrs.get("label") or name
     comp = COMPENSATORS.get(name)
@@ -321,8 +403,12 @@ def entry_from_log(path, options):
             training = json.loads(log.attrs["training"])
         except ValueError:
             raise DataError(f"{path}: attribute 'training' is not JSON") from None
-    estimates = [(k, float(v[-1]), log.trace_units.get(k) or "") for k, v in log.traces.items()
-                 if len(v)]
+    estimates = [(k, float(v[-1]), _unit(log.trace_units.get(k))) for k, v in
+                 log.traces.items() if len(v)]
+    length = planned if planned is not None else (t[-1] - t[0] if len(t) else 0.0)
+    health = run_health(s, log.traces, cfg.get("controller", {}),
+                        (t[0] if len(t) else 0.0) + options.warmup * length,
+                        log.analysis.get("train_period_bump"), log.events, thresholds)
     plot = PlotData()
     e = v_ref - v_m
     plot.env_t, plot.env_lo, plot.env_hi = _decimate_envelope(t, e)
@@ -334,7 +420,7 @@ def entry_from_log(path, options):
         plot.near_v, plot.near_u = v_ref[near], s["u_comp"][near]
     for k, v in log.traces.items():
         sl = _thin(len(v), TRACE_POINTS)
-        plot.traces[k] = (t[sl].copy(), v[sl].copy(), log.trace_units.get(k) or "")
+        plot.traces[k] = (t[sl].copy(), v[sl].copy(), _unit(log.trace_units.get(k)))
     an = log.analysis
     if "period_bump" in an:
         plot.period_t, plot.period_bump = an["period_t"], an["period_bump"]
@@ -350,13 +436,20 @@ def entry_from_log(path, options):
         sha256=logmod.sha256(path), source=log.attrs.get("source", ""),
         title=log.attrs.get("title") or "", created_utc=log.attrs.get("created_utc") or "",
         samples=log.n, duration=log.duration, events=log.events, training=training,
-        metrics=rm.to_dict(), estimates=estimates, config=log.config or {}, plot=plot)
+        metrics=rm.to_dict(), estimates=estimates, config=log.config or {}, plot=plot,
+        health=health)
+    entry.corners = sum(1 for r in rm.reversals if r.corner and not r.warmup)
     entry.replay_of, entry.assumed, entry.not_run = replay_provenance(log)
     return entry, (scenario_key(log), reference_head(log)), _describe(log)
 
 
+def _unit(units):
+    """A unit as printed: none for a dimensionless ``1``."""
+    return "" if units in (None, "1", "") else units
+
+
 def build_report(paths, baseline="none", options=None, title="", command="",
-                 generated_utc=None, thesis=None):
+                 generated_utc=None, thesis=None, thresholds=HealthThresholds()):
     """Read every log, group them into scenarios and compute the comparisons.
 
     Parameters
@@ -379,7 +472,7 @@ def build_report(paths, baseline="none", options=None, title="", command="",
     inputs = []
     for path in files:
         interrupt.check()
-        entry, key, desc = entry_from_log(path, options)
+        entry, key, desc = entry_from_log(path, options, thresholds)
         inputs.append((str(path), entry.sha256))
         for g in groups:
             if g[0][0] == key[0] and same_reference(g[0][1], key[1]):
@@ -390,6 +483,7 @@ def build_report(paths, baseline="none", options=None, title="", command="",
     scenarios = []
     for i, (key, desc, entries) in enumerate(groups, start=1):
         _unique_labels(entries)
+        _assign_colors(entries)
         entries.sort(key=lambda e: 0 if baseline in (e.label, e.compensator) else 1)
         sc = Scenario(index=i, key=key[0], description=desc, entries=entries, baseline=baseline)
         for e in entries:
@@ -420,8 +514,33 @@ def build_report(paths, baseline="none", options=None, title="", command="",
                     e.factor = None
                 else:
                     e.factor = b / bump
+                    e.factor_ci = bootstrap_ratio_ci(
+                        evaluated_values(base.metrics), evaluated_values(e.metrics),
+                        options.level, options.resamples, options.seed)
+                bt, et = base.stat("bump_true"), e.stat("bump_true")
+                if not e.diverged and bt is not None and et:
+                    e.factor_true = bt / et
+                for d in ("+", "-"):
+                    bd, ed = base.stat("bump", direction=d), e.stat("bump", direction=d)
+                    if not e.diverged and bd is not None and ed:
+                        ci = bootstrap_ratio_ci(
+                            evaluated_values(base.metrics, direction=d),
+                            evaluated_values(e.metrics, direction=d), options.level,
+                            options.resamples, options.seed)
+                        e.factor_dir[d] = (bd / ed, *ci)
             if base.diverged:
                 sc.notes.append("the baseline run stopped early: factors are not meaningful")
+            if base.flagged:
+                sc.notes.append(f"the baseline run is flagged ({'; '.join(base.flags)}): "
+                                "factors are not meaningful")
+        sc.ranking = rank(sc.healthy, options)
+        sc.has_true = any(e.stat("bump_true") is not None for e in entries)
+        corners = [e.label for e in entries if e.corners]
+        if corners:
+            sc.notes.append(
+                "a corner of the reference (a jump of a_ref) falls inside the evaluated "
+                f"window of some reversals of {', '.join(corners)}: their bump may be the "
+                "corner transient's")
         if any(e.stat("bump") is None for e in entries):
             sc.notes.append("some runs have no complete reversal window: their metrics are "
                             "blank")
@@ -434,7 +553,57 @@ def build_report(paths, baseline="none", options=None, title="", command="",
                      "or PI settings; runs are compared only within a scenario.")
     return Report(title=title or "Reversal-bump comparison", scenarios=scenarios, inputs=inputs,
                   version=__version__, command=command,
-                  generated_utc=generated_utc or logmod.utc_now(), options=options, notes=notes)
+                  generated_utc=generated_utc or logmod.utc_now(), options=options, notes=notes,
+                  thresholds=thresholds)
+
+
+def better(a, b, options):
+    """Whether run ``a`` has a smaller median bump than run ``b`` at ``options.level``:
+    the bootstrap interval of ``median bump(b) / median bump(a)`` lies above 1."""
+    va, vb = evaluated_values(a.metrics), evaluated_values(b.metrics)
+    ci = bootstrap_ratio_ci(vb, va, options.level, options.resamples, options.seed)
+    return ci is not None and ci[0] > 1.0
+
+
+def rank(entries, options):
+    """The "best compensator" statement over healthy ``entries``, in words.
+
+    The run with the smallest median bump is called best only where the
+    interval says it is better than each other run; the runs it cannot be told
+    apart from are named.
+    """
+    runs = [e for e in entries if e.stat("bump") is not None and not e.diverged]
+    if len(runs) < 2:
+        return []
+    runs.sort(key=lambda e: e.stat("bump"))
+    best = runs[0]
+    level = f"{100 * options.level:g} %"
+    tied = [e.label for e in runs[1:] if not better(best, e, options)]
+    if not tied:
+        return [f"{best.label} has the smallest median bump of the runs that passed the "
+                f"health checks, better than every other at {level} (bootstrap interval of "
+                "the ratio of medians above 1)"]
+    return [f"{best.label} has the smallest median bump of the runs that passed the health "
+            f"checks, but at {level} it cannot be told apart from {', '.join(tied)}"]
+
+
+def _assign_colors(entries):
+    """Each run's fixed colour (``COMPENSATOR_COLORS``; a variant's from its label)."""
+    used = set()
+    for e in entries:
+        if e.label in COMPENSATOR_COLORS:
+            e.color = COMPENSATOR_COLORS[e.label]
+            used.add(e.color)
+    for e in entries:
+        if e.label in COMPENSATOR_COLORS:
+            continue
+        k = zlib.crc32(e.label.encode("utf-8")) % len(VARIANT_COLORS)
+        for step in range(len(VARIANT_COLORS)):
+            c = VARIANT_COLORS[(k + step) % len(VARIANT_COLORS)]
+            if c not in used:
+                break
+        e.color = c
+        used.add(c)
 
 
 def _choose_zoom(sc, baseline):
@@ -453,11 +622,35 @@ def _choose_zoom(sc, baseline):
 
 
 def _unique_labels(entries):
-    seen = {}
+    """Labels that appear more than once say which is which: the compensator keys
+    that differ between them, else the part of the path that does."""
+    groups = {}
     for e in entries:
+        groups.setdefault(e.label, []).append(e)
+    for label, same in groups.items():
+        if len(same) < 2:
+            continue
+        comps = [e.config.get("compensator", {}) for e in same]
+        keys = sorted({k for c in comps for k in c} - {"name"})
+        differ = [k for k in keys if len({json.dumps(c.get(k), sort_keys=True)
+                                          for c in comps}) > 1]
+        parts = [Path(e.path).resolve().parts for e in same]
+        common = 0
+        while all(len(p) > common + 1 for p in parts) and len({p[common] for p in parts}) == 1:
+            common += 1
+        for i, e in enumerate(same):
+            what = [f"{k} = {_value(comps[i].get(k))}" for k in differ]
+            if not what or len({tuple(f"{k}={comps[j].get(k)}" for k in differ)
+                                for j in range(len(same))}) < len(same):
+                what.append("/".join(parts[i][common:]))
+            e.label = f"{label} ({', '.join(what)})"
+    seen = {}
+    for e in entries:  # the same file given twice: number the repeats
         if e.label in seen:
-            e.label = f"{e.label} ({Path(e.path).stem}, {e.source})"
-        seen[e.label] = True
+            seen[e.label] += 1
+            e.label = f"{e.label} #{seen[e.label]}"
+        else:
+            seen[e.label] = 1
 
 
 def to_json(report):
@@ -473,18 +666,20 @@ def to_json(report):
 
     return clean({
         "title": report.title, "version": report.version, "command": report.command,
-        "options": vars(report.options) if hasattr(report.options, "__dict__") else {
-            "pre": report.options.pre, "post": report.options.post,
-            "stuck_threshold": report.options.stuck_threshold,
-            "warmup": report.options.warmup},
+        "options": asdict(report.options), "health_thresholds": asdict(report.thresholds),
         "inputs": [{"path": p, "sha256": h} for p, h in report.inputs],
         "scenarios": [{
             "index": sc.index, "description": dict(sc.description), "differs": sc.differs,
             "baseline": sc.baseline, "notes": sc.notes, "replays": sc.replays,
-            "not_run": sc.not_run,
+            "not_run": sc.not_run, "ranking": sc.ranking,
+            "flagged": {label: reasons for label, reasons in sc.flagged},
             "runs": [{
                 "label": e.label, "compensator": e.compensator, "family": e.family,
                 "path": e.path, "sha256": e.sha256, "factor": e.factor,
+                "factor_ci": list(e.factor_ci) if e.factor_ci else None,
+                "factor_true": e.factor_true,
+                "factor_by_direction": {d: list(v) for d, v in e.factor_dir.items()},
+                "flagged": e.flags, "health": [asdict(c) for c in e.health],
                 "stopped": e.diverged, "training": e.training, "replay_of": e.replay_of,
                 "estimates": {n: v for n, v, _ in e.estimates},
                 "summary": e.metrics["summary"], "by_direction": e.metrics["by_direction"],
@@ -498,7 +693,9 @@ def to_json(report):
 
 CSV_COLUMNS = ("scenario", "label", "compensator", "family", "median_bump", "bump_q25",
                "bump_q75", "bump_pos", "bump_neg", "factor", "bump_signed", "stuck_time",
-               "overshoot", "rms_error", "high_velocity_rms", "stopped", "path")
+               "overshoot", "rms_error", "high_velocity_rms", "stopped", "path", "bump_ci_lo",
+               "bump_ci_hi", "factor_ci_lo", "factor_ci_hi", "factor_pos", "factor_neg",
+               "bump_true", "factor_true", "flagged")
 
 
 def to_csv_rows(report):
@@ -515,5 +712,12 @@ def to_csv_rows(report):
                 "bump_signed": e.stat("bump_signed"), "stuck_time": e.stat("stuck_time"),
                 "overshoot": e.stat("overshoot"), "rms_error": e.metrics["rms_error"],
                 "high_velocity_rms": e.metrics["high_velocity_rms"],
-                "stopped": e.diverged or "", "path": e.path})
+                "stopped": e.diverged or "", "path": e.path,
+                "bump_ci_lo": e.stat("bump", "ci_lo"), "bump_ci_hi": e.stat("bump", "ci_hi"),
+                "factor_ci_lo": e.factor_ci[0] if e.factor_ci else None,
+                "factor_ci_hi": e.factor_ci[1] if e.factor_ci else None,
+                "factor_pos": e.factor_dir["+"][0] if "+" in e.factor_dir else None,
+                "factor_neg": e.factor_dir["-"][0] if "-" in e.factor_dir else None,
+                "bump_true": e.stat("bump_true"), "factor_true": e.factor_true,
+                "flagged": "; ".join(e.flags)})
     return rows

@@ -28,26 +28,61 @@ def _uri(fig):
 
 
 def _colors(entries):
-    cmap = plt.get_cmap("tab10")
-    return {e.label: cmap(i % 10) for i, e in enumerate(entries)}
+    """Each run's fixed colour (chosen by the report data, the same in every report)."""
+    return {e.label: e.color for e in entries}
+
+
+def _style(e):
+    """Line style: flagged runs dotted."""
+    return ":" if e.flagged else "-"
+
+
+def _faint(e):
+    """Extra line keywords: flagged runs drawn faint and underneath."""
+    return {"alpha": 0.45, "zorder": 1, "lw": 0.7} if e.flagged else {"lw": 1.0, "zorder": 2}
+
+
+def _limit(arrays, quantile=100.0, margin=1.1):
+    """A symmetric axis limit over ``arrays`` (None where there is nothing)."""
+    arrays = [np.asarray(a, float) for a in arrays if a is not None and len(a)]
+    arrays = [a[np.isfinite(a)] for a in arrays]
+    arrays = [a for a in arrays if len(a)]
+    if not arrays:
+        return None
+    lim = max(float(np.percentile(np.abs(a), quantile)) for a in arrays) * margin
+    return lim if lim > 0.0 else None
 
 
 def factor_bars(sc):
     """Bar chart of reduction factors (``bump(baseline) / bump``)."""
-    rows = [(e.label, e.factor) for e in sc.entries if e.factor is not None]
+    rows = [e for e in sc.entries if e.factor is not None]
     if not rows:
         return None
-    col = _colors(sc.entries)
     fig, ax = plt.subplots(figsize=(7.5, 0.45 * len(rows) + 1.2))
-    labels = [r[0] for r in rows][::-1]
-    vals = [r[1] for r in rows][::-1]
-    ax.barh(labels, vals, color=[col[lbl] for lbl in labels])
-    for y, v in enumerate(vals):
-        ax.text(v, y, f" {v:.3g}", va="center", fontsize=9)
+    rows = rows[::-1]
+    labels = [e.shown_label for e in rows]
+    vals = [e.factor for e in rows]
+    healthy = [e for e in rows if not e.flagged] or rows
+    hi = max(max(e.factor, e.factor_ci[1] if e.factor_ci and np.isfinite(e.factor_ci[1])
+                 else e.factor) for e in healthy)
+    lo = min(min(e.factor, e.factor_ci[0] if e.factor_ci and e.factor_ci[0] > 0
+                 else e.factor) for e in healthy)
+    left, right = min(lo, 1.0) / 2.0, max(hi, 1.0) * 2.5
+    for y, e in enumerate(rows):
+        shown = min(max(e.factor, left), right)
+        ax.barh(y, shown, color=e.color, hatch="//" if e.flagged else None,
+                edgecolor="#c00" if e.flagged else e.color, alpha=0.5 if e.flagged else 1.0)
+        if e.factor_ci and not e.flagged:
+            ci_lo, ci_hi = (min(max(c, left), right) for c in e.factor_ci)
+            ax.plot([ci_lo, ci_hi], [y, y], color="k", lw=1.2)
+        ax.text(shown, y, f" {e.factor:.3g}" + (" (flagged)" if e.flagged else ""),
+                va="center", fontsize=9, color="#c00" if e.flagged else "k")
+    ax.set_yticks(range(len(rows)), labels)
     ax.axvline(1.0, color="k", lw=0.8)
-    ax.set_xlabel(f"reversal-bump reduction factor against '{sc.baseline}'")
+    ax.set_xlabel(f"reversal-bump reduction factor against '{sc.baseline}' "
+                  "(bars: interval of the factor)")
     ax.set_xscale("log")
-    ax.set_xlim(right=max(vals) * 2.5)
+    ax.set_xlim(left, right)
     fig.tight_layout()
     return _uri(fig)
 
@@ -63,11 +98,17 @@ def reversal_zoom(sc):
     a1.plot(ref.zoom_t, ref.zoom_v_ref, "k--", lw=1.2, label="v_ref")
     for e in entries:
         p = e.plot
-        a1.plot(p.zoom_t, p.zoom_v_m, color=col[e.label], lw=1.0, label=e.label)
-        a2.plot(p.zoom_t, p.zoom_v_ref - p.zoom_v_m, color=col[e.label], lw=1.0)
+        a1.plot(p.zoom_t, p.zoom_v_m, _style(e), color=col[e.label], label=e.shown_label,
+                **_faint(e))
+        a2.plot(p.zoom_t, p.zoom_v_ref - p.zoom_v_m, _style(e), color=col[e.label],
+                **_faint(e))
     a1.set_ylabel("velocity (rad/s)")
     lim = np.max(np.abs(ref.zoom_v_ref)) * 1.1
     a1.set_ylim(-lim, lim)
+    healthy = [e.plot for e in entries if not e.flagged] or [e.plot for e in entries]
+    elim = _limit([p.zoom_v_ref - p.zoom_v_m for p in healthy], margin=1.15)
+    if elim:
+        a2.set_ylim(-elim, elim)
     a1.legend(fontsize=8, ncol=3, loc="upper left")
     a2.axhline(0, color="k", lw=0.6)
     a2.set_ylabel("error v_ref - v_m (rad/s)")
@@ -86,7 +127,8 @@ def error_over_run(sc):
     for ax, e in zip(axes[:, 0], sc.entries, strict=True):
         p = e.plot
         ax.fill_between(p.env_t, p.env_lo, p.env_hi, color=col[e.label], lw=0.4)
-        ax.set_ylabel(e.label, rotation=0, ha="right", fontsize=8)
+        ax.set_ylabel(e.shown_label, rotation=0, ha="right", fontsize=8,
+                      color="#c00" if e.flagged else "k")
         ax.grid(alpha=0.3)
     axes[-1, 0].set_xlabel("time (s)")
     fig.suptitle("velocity error v_ref - v_m (rad/s)", fontsize=10)
@@ -103,18 +145,19 @@ def compensation_vs_velocity(sc):
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.8))
     for e in entries:
         p = e.plot
-        a1.plot(p.comp_v, p.comp_u, ".", ms=1.5, color=col[e.label], label=e.label)
+        a1.plot(p.comp_v, p.comp_u, ".", ms=1.5, color=col[e.label], label=e.shown_label)
         a2.plot(p.near_v, p.near_u, ".", ms=2, color=col[e.label])
-    # scale to the runs that completed: a diverged law's output would flatten the rest
-    ok = [e.plot for e in entries if not e.diverged] or [e.plot for e in entries]
+    # scale to the runs that passed the health checks: a diverged or saturated law's
+    # output would flatten the rest
+    ok = [e.plot for e in entries if not e.flagged] or [e.plot for e in entries]
     for ax, arrays in ((a1, [p.comp_u for p in ok]), (a2, [p.near_u for p in ok])):
         arrays = [a for a in arrays if a is not None and len(a)]
         if arrays:
             lim = max(float(np.percentile(np.abs(a), 99.5)) for a in arrays) * 1.4 or 1.0
             ax.set_ylim(-lim, lim)
     a1.set_title("whole range", fontsize=9)
-    a2.set_title("|v_ref| < 4 rad/s" + (" (stopped runs may leave the axes)"
-                                         if any(e.diverged for e in entries) else ""),
+    a2.set_title("|v_ref| < 4 rad/s" + (" (flagged runs may leave the axes)"
+                                         if any(e.flagged for e in entries) else ""),
                  fontsize=9)
     for a in (a1, a2):
         a.set_xlabel("v_ref (rad/s)")
@@ -146,7 +189,8 @@ def estimator_traces(sc):
     fig, axes = plt.subplots(nrow, ncol, figsize=(10, 2.1 * nrow + 0.4), squeeze=False)
     for ax, (e, k, (t, y, units)) in zip(axes.flat, panels, strict=False):
         ax.plot(t, y, color=col[e.label], lw=1.0)
-        ax.set_title(f"{e.label}: {k}" + (f" ({units})" if units else ""), fontsize=8)
+        ax.set_title(f"{e.shown_label}: {k}" + (f" ({units})" if units else ""), fontsize=8,
+                     color="#c00" if e.flagged else "k")
         ax.tick_params(labelsize=7)
         ax.grid(alpha=0.3)
     for ax in list(axes.flat)[len(panels):]:
@@ -166,18 +210,23 @@ def bump_per_period(sc):
                              squeeze=False)
     a1 = axes[0, 0]
     for e in runs:
-        a1.plot(e.plot.period_t, e.plot.period_bump, "o-", ms=3, color=col[e.label],
-                label=e.label)
+        a1.plot(e.plot.period_t, e.plot.period_bump, "o" + _style(e), ms=3,
+                color=col[e.label], label=e.shown_label)
     a1.set_xlabel("time (s)")
     a1.set_ylabel("largest bump in the period (rad/s)")
     a1.set_yscale("log")
+    ok = [e.plot.period_bump for e in runs if not e.flagged]
+    ok = [a[np.isfinite(a) & (a > 0)] for a in ok if a is not None]
+    ok = [a for a in ok if len(a)]
+    if ok and len(ok) < len(runs):
+        a1.set_ylim(min(float(a.min()) for a in ok) / 1.5, max(float(a.max()) for a in ok) * 1.5)
     a1.grid(alpha=0.3)
     a1.legend(fontsize=7)
     if trains:
         a2 = axes[0, 1]
         for e in trains:
-            a2.plot(np.arange(1, len(e.plot.train_bump) + 1), e.plot.train_bump, lw=1.2,
-                    color=col[e.label], label=e.label)
+            a2.plot(np.arange(1, len(e.plot.train_bump) + 1), e.plot.train_bump, _style(e),
+                    lw=1.2, color=col[e.label], label=e.shown_label)
         a2.set_xlabel("training period")
         a2.set_title("learning curves (training)", fontsize=9)
         a2.set_yscale("log")

@@ -8,6 +8,7 @@ from pathlib import Path
 import jinja2
 
 from fcls_cli.errors import UsageError
+from fcls_cli.metrics import CORNER_JUMP, MIN_POST
 
 
 def _templates():
@@ -32,6 +33,27 @@ def fmt(value, digits=3):
     return str(value)
 
 
+def fmt_ci(pair, digits=3):
+    """A confidence interval ``[lo, hi]``, or empty where there is none."""
+    if not pair or pair[0] is None or pair[1] is None:
+        return ""
+    return f"[{fmt(pair[0], digits)}, {fmt(pair[1], digits)}]"
+
+
+def fmt_spread(lo, hi, digits=3):
+    """``q25–q75``, or one ``—`` where the spread is missing."""
+    if lo is None or hi is None:
+        return "—"
+    return f"{fmt(lo, digits)}–{fmt(hi, digits)}"
+
+
+def percent(value, digits=3):
+    """A fraction as a percentage, ``—`` where missing."""
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "—" if value is None else fmt(value)
+    return f"{100 * value:.{digits}g} %"
+
+
 def environment(templates=TEMPLATES):
     """The Jinja2 environment of the report templates."""
     if not (Path(templates) / "report.html.j2").is_file():
@@ -42,9 +64,13 @@ def environment(templates=TEMPLATES):
                              undefined=jinja2.StrictUndefined, trim_blocks=True,
                              lstrip_blocks=True)
     env.filters["fmt"] = fmt
+    env.filters["ci"] = fmt_ci
+    env.filters["spread"] = fmt_spread
+    env.filters["percent"] = percent
     return env
 
 
 def render(report, templates=TEMPLATES):
     """The report as HTML text."""
-    return environment(templates).get_template("report.html.j2").render(report=report)
+    return environment(templates).get_template("report.html.j2").render(
+        report=report, corner_jump=CORNER_JUMP, min_post=MIN_POST)
