@@ -145,6 +145,8 @@ def base_config(log, params_file=None, sets=(), require_pi=True):
                 raise DataError(f"{where}: config [{section}] is invalid: {exc}") from None
     if "seed" in logged and isinstance(logged["seed"], int):
         cfg["seed"] = logged["seed"]
+    if isinstance(logged.get("preset"), str):
+        cfg["preset"] = logged["preset"]  # the replayed log's preset, not the default's
     if params_file is not None:
         b = ConfigBuilder()
         b.load_params(params_file)

@@ -168,8 +168,8 @@ class LuGre1Compensator(Compensator):
     family = "adaptive"
     doc = "one-parameter adaptive LuGre, thesis §3.3, §4.5 (naive or exact internal model)"
     params = (
-        Param("k", float, 0.2, "V/(N m)/(rad/s)^mu", "observer gain (see docs)", low=0.0,
-              strict_low=True),
+        Param("k", float, 0.2, "V/(N m)/(rad/s)^mu", "observer gain (see docs); 0 = adaptation "
+              "off", low=0.0),
         Param("mu", float, 0.5, "", "observer exponent", low=0.0, strict_low=True),
         Param("a_init", float, None, "V/(N m)", "initial a_hat (default 1/Km: 6.25)",
               optional=True),

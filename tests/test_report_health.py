@@ -1,0 +1,296 @@
+"""Issue 12: run health, bootstrap intervals, the window rule, true-velocity bumps and the
+report's smaller items (order, labels, colours, provenance, cells)."""
+
+import csv
+import itertools
+import random
+import shlex
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from fcls_cli.cli import main
+from fcls_cli.health import HealthThresholds, learning_upturn, run_health
+from fcls_cli.loop import simulate
+from fcls_cli.metrics import (
+    MetricOptions,
+    bootstrap_median_ci,
+    bootstrap_ratio_ci,
+    find_corners,
+    reversal_metrics,
+    run_metrics,
+)
+from fcls_cli.report import make_report
+from fcls_cli.report.data import COMPENSATOR_COLORS, expand_inputs, rank
+from fcls_cli.replay import compensate, parse_variant
+from tests.conftest import make_config
+
+STAMP = "2000-01-01T00:00:00+00:00"
+DT = 1e-3
+
+
+def write(cfg, path, label=None):
+    simulate(cfg, label=label).to_hdf5(path, created_utc=STAMP)
+
+
+# --- run health -------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def health_logs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("health")
+    write(make_config("run.duration=8"), d / "none.h5")
+    write(make_config("run.duration=8", compensator="coulomb"), d / "coulomb.h5")
+    write(make_config("run.duration=8", compensator="lugre4"), d / "lugre4.h5")
+    return d
+
+
+def test_a_stick_that_never_moves_is_flagged(tmp_path):
+    # a PI whose integrator clip (and P part) stay below Fs/Km: the stick never breaks away
+    write(make_config("run.duration=8", "controller.K=1e-4", "controller.anti_windup=0.001"),
+          tmp_path / "still.h5", label="still")
+    rep = make_report([tmp_path / "still.h5"], tmp_path / "r.html")
+    (e,) = rep.scenarios[0].entries
+    assert e.flagged and any("never moved" in f for f in e.flags)
+    assert "the stick never moved" in (tmp_path / "r.html").read_text()
+
+
+def test_lugre4_on_fcls2001_is_flagged_and_kept_out(health_logs, tmp_path):
+    rep = make_report([health_logs], tmp_path / "r.html", csv_path=tmp_path / "r.csv",
+                      generated_utc=STAMP)
+    (sc,) = rep.scenarios
+    by = {e.label: e for e in sc.entries}
+    lugre4 = by["lugre4"]
+    assert lugre4.flagged
+    sat = next(c for c in lugre4.health if c.name == "saturation")
+    assert sat.failed and sat.value > 0.9  # the issue: ±4.8 V for 99.9 % of the run
+    assert any("u_comp outside" in f for f in lugre4.flags)
+    assert not by["none"].flagged and not by["coulomb"].flagged
+    assert [c.name for c in by["none"].health if c.failed] == []
+    # flagged runs are named with the reason, marked in the tables and out of "best"
+    html = (tmp_path / "r.html").read_text()
+    assert "Flagged runs" in html and "lugre4</strong>: actuator saturated" in html
+    assert html.count("[flagged]") >= 2
+    assert all("lugre4" not in line for line in sc.ranking)
+    assert sc.ranking and sc.ranking[0].startswith("coulomb")
+    rows = {r["label"]: r for r in csv.DictReader((tmp_path / "r.csv").open())}
+    assert "actuator saturated" in rows["lugre4"]["flagged"] and rows["none"]["flagged"] == ""
+    assert [label for label, _ in sc.flagged] == ["lugre4"]
+
+
+def test_health_checks_on_constructed_signals():
+    t = np.arange(0, 10, DT)
+    v_ref = 20 * np.sin(t)
+    sig = {"t": t, "v_ref": v_ref, "v_m": v_ref.copy(), "u": np.zeros_like(t),
+           "u_comp": np.zeros_like(t)}
+    ctrl = {"u_min": -4.8, "u_max": 4.8}
+    assert not any(c.failed for c in run_health(sig, {}, ctrl, 5.0))
+    sig["u"] = np.where(t < 1.0, 4.8, 0.0)  # saturated 10 % of the run
+    (sat,) = [c for c in run_health(sig, {}, ctrl, 5.0) if c.name == "saturation"]
+    assert sat.value == pytest.approx(0.1, abs=1e-3) and sat.failed
+    sig["u"] = np.zeros_like(t)
+    # an estimate that ramps through the evaluation has not converged; a settled one has
+    ramp, settled = 1.0 + np.exp(0.5 * t), 2.0 + np.exp(-t)
+    checks = run_health(sig, {"a_hat": ramp, "b_hat": settled}, ctrl, 5.0)
+    trend = {c.name: c for c in checks}
+    assert trend["estimate a_hat"].failed and not trend["estimate b_hat"].failed
+    grow = run_health(sig, {"theta1": 1e-3 * np.exp(t)}, ctrl, 5.0)
+    assert any(c.name == "growth theta1" and c.failed for c in grow)
+    # a learning curve that bottoms out and rises again
+    curve = np.r_[np.linspace(1.0, 0.1, 50), np.linspace(0.1, 0.5, 50)]
+    assert 4.0 < learning_upturn(curve)[0] <= 5.0  # 0.5 / 0.1, smoothed at the end
+    assert learning_upturn(np.linspace(1.0, 0.1, 100))[0] == 1.0
+    lc = [c for c in run_health(sig, {}, ctrl, 5.0, train_curve=curve)
+          if c.name == "learning curve"]
+    assert lc[0].failed
+    sig["v_m"] = 0.01 * np.ones_like(t)
+    assert [c.name for c in run_health(sig, {}, ctrl, 5.0) if c.failed] == ["moved"]
+    assert HealthThresholds().saturation == 0.05
+
+
+# --- statistics -------------------------------------------------------------------------
+
+def exact_median_quantiles(values, level):
+    """The bootstrap distribution of the median, enumerated over every resample."""
+    meds = sorted(float(np.median([values[i] for i in idx]))
+                  for idx in itertools.product(range(len(values)), repeat=len(values)))
+    lo = meds[int(np.floor(0.5 * (1 - level) * (len(meds) - 1)))]
+    hi = meds[int(np.ceil(0.5 * (1 + level) * (len(meds) - 1)))]
+    return lo, hi, meds
+
+
+def test_median_interval_against_every_resample():
+    values = [0.31, 0.12, 0.55, 0.27, 0.40]
+    lo, hi = bootstrap_median_ci(values, level=0.9, resamples=20000, seed=3)
+    ex_lo, ex_hi, meds = exact_median_quantiles(values, 0.9)
+    # an odd resample's median is a data value: the Monte-Carlo quantiles land on the
+    # exact ones, or next to them where the exact quantile sits on a step
+    srt = sorted(values)
+    assert abs(srt.index(lo) - srt.index(ex_lo)) <= 1 and abs(srt.index(hi) - srt.index(ex_hi)) <= 1
+    below = sum(m < lo for m in meds) / len(meds)
+    above = sum(m > hi for m in meds) / len(meds)
+    assert below <= 0.05 + 0.01 and above <= 0.05 + 0.01
+
+
+def test_ratio_interval_against_a_plain_resampling_loop():
+    gen = random.Random(7)
+    base = [1.0 + 0.2 * gen.random() for _ in range(15)]
+    comp = [0.2 + 0.1 * gen.random() for _ in range(12)]
+    lo, hi = bootstrap_ratio_ci(base, comp, level=0.95, resamples=4000, seed=11)
+    ratios = []
+    for _ in range(4000):
+        a = sorted(gen.choice(base) for _ in base)
+        b = sorted(gen.choice(comp) for _ in comp)
+        ma = a[len(a) // 2]
+        mb = 0.5 * (b[len(b) // 2 - 1] + b[len(b) // 2])
+        ratios.append(ma / mb)
+    ratios.sort()
+    ref_lo, ref_hi = ratios[int(0.025 * 4000)], ratios[int(0.975 * 4000) - 1]
+    spread = ref_hi - ref_lo
+    assert lo == pytest.approx(ref_lo, abs=0.1 * spread)
+    assert hi == pytest.approx(ref_hi, abs=0.1 * spread)
+    # seeded: the same interval every time
+    assert bootstrap_ratio_ci(base, comp, 0.95, 4000, 11) == (lo, hi)
+
+
+class _Run:
+    def __init__(self, label, bumps):
+        self.label, self.diverged = label, None
+        self.metrics = {"reversals": [{"bump": b, "warmup": False, "direction": "+"}
+                                      for b in bumps],
+                        "summary": {"bump": {"median": float(np.median(bumps))}}}
+
+    def stat(self, metric):
+        return self.metrics["summary"][metric]["median"]
+
+
+def test_better_only_where_the_intervals_say_so():
+    opts = MetricOptions()
+    clear = rank([_Run("a", [0.10, 0.11, 0.09, 0.10, 0.12]),
+                  _Run("b", [0.50, 0.52, 0.49, 0.51, 0.55])], opts)
+    assert "better than every other" in clear[0]
+    close = rank([_Run("a", [0.10, 0.30, 0.09, 0.20, 0.12]),
+                  _Run("b", [0.11, 0.29, 0.10, 0.21, 0.13])], opts)
+    assert "cannot be told apart from b" in close[0]
+
+
+# --- the window rule and the true velocity -----------------------------------------------
+
+def turnaround_like(corner_transient=0.5, reversal_bump=0.1):
+    """v_ref crosses zero at t = 1 with a = 50, then a plateau from t = 1.4 (a corner).
+
+    v_m lags by ``reversal_bump`` just after the reversal and by
+    ``corner_transient`` just after the corner.
+    """
+    t = np.arange(0, 3, DT)
+    a_ref = np.where(t < 1.4 - 1e-9, 50.0, 0.0)
+    v_ref = np.where(t < 1.4 - 1e-9, 50.0 * (t - 1.0), 20.0)
+    v_m = v_ref.copy()
+    v_m[(t > 1.02) & (t < 1.05)] -= reversal_bump
+    v_m[(t > 1.42) & (t < 1.45)] += corner_transient
+    return t, v_ref, v_m, a_ref
+
+
+def test_window_ends_before_the_next_corner():
+    t, v_ref, v_m, a_ref = turnaround_like()
+    assert find_corners(t, a_ref) == pytest.approx([1.4], abs=DT)
+    (r,) = reversal_metrics(t, v_ref, v_m, MetricOptions(), a_ref=a_ref)
+    assert r.bump == pytest.approx(0.1) and not r.corner
+    assert r.window_end == pytest.approx(0.4, abs=DT)
+    (k,) = reversal_metrics(t, v_ref, v_m, MetricOptions(corner="keep"), a_ref=a_ref)
+    assert k.bump == pytest.approx(0.5) and k.corner  # the corner, and the report says so
+    (n,) = reversal_metrics(t, v_ref, v_m)  # no a_ref: no corner looked for
+    assert n.bump == pytest.approx(0.5) and not n.corner
+
+
+def test_bumps_on_the_true_velocity():
+    t, v_ref, v_m, a_ref = turnaround_like()
+    v_true = v_ref.copy()
+    v_true[(t > 1.02) & (t < 1.05)] -= 0.3
+    (r,) = reversal_metrics(t, v_ref, v_m, MetricOptions(), v_true=v_true, a_ref=a_ref)
+    assert r.bump == pytest.approx(0.1) and r.bump_true == pytest.approx(0.3)
+    assert r.bump_signed_true == pytest.approx(0.3)  # lagging on an upward reversal
+
+
+def test_warmup_of_a_stopped_run_uses_the_planned_duration():
+    t = np.arange(0, 20, DT)
+    v_ref = 20 * np.sin(t)
+    full = run_metrics(t, v_ref, v_ref, duration=40.0)
+    assert all(r.warmup for r in full.reversals[:-1])  # 40 s planned: all of 0..20 is warm-up
+    assert sum(not r.warmup for r in run_metrics(t, v_ref, v_ref).reversals) > 1
+
+
+def test_turnaround_run_reports_the_corner_rule(tmp_path):
+    cfg = make_config("run.duration=8", reference="turnaround")
+    write(cfg, tmp_path / "none.h5")
+    write(make_config("run.duration=8", reference="turnaround", compensator="lugre1"),
+          tmp_path / "lugre1.h5")
+    rep = make_report([tmp_path], tmp_path / "r.html")
+    lugre1 = next(e for e in rep.scenarios[0].entries if e.label == "lugre1")
+    ends = [r["window_end"] for r in lugre1.metrics["reversals"]]
+    assert max(ends) < 0.5  # clipped before the plateau
+    html = (tmp_path / "r.html").read_text()
+    assert "ends before the reference's next corner" in html
+    assert "bump, true v" in html  # simulation logs carry the true velocity
+    keep = make_report([tmp_path], tmp_path / "k.html", options=MetricOptions(corner="keep"))
+    assert all(e.corners for e in keep.scenarios[0].entries)
+    assert "falls inside the evaluated window" in " ".join(keep.scenarios[0].notes)
+
+
+# --- the smaller items ------------------------------------------------------------------
+
+def test_rows_in_natural_order_and_labels_that_say_which_is_which(tmp_path):
+    d = tmp_path / "g"
+    d.mkdir()
+    for name in ("g1", "g10", "g100", "g3"):
+        (d / f"{name}.h5").write_bytes(b"")
+    assert [p.stem for p in expand_inputs([d])] == ["g1", "g3", "g10", "g100"]
+    assert [p.name for p in expand_inputs([d / "g3.h5", d / "g1.h5"])] == ["g3.h5", "g1.h5"]
+    for sub in ("a", "b"):
+        (tmp_path / sub).mkdir()
+        write(make_config("run.duration=6"), tmp_path / sub / "none.h5")
+    write(make_config("run.duration=6", "compensator.tanh_gain=10", compensator="coulomb"),
+          tmp_path / "a" / "c.h5", label="coulomb")
+    write(make_config("run.duration=6", "compensator.tanh_gain=1000", compensator="coulomb"),
+          tmp_path / "b" / "c.h5", label="coulomb")
+    rep = make_report([tmp_path / "a", tmp_path / "b"], tmp_path / "r.html")
+    labels = [e.label for e in rep.scenarios[0].entries]
+    assert "coulomb (tanh_gain = 10)" in labels and "coulomb (tanh_gain = 1000)" in labels
+    assert "none (a/none.h5)" in labels and "none (b/none.h5)" in labels
+
+
+def test_colours_fixed_per_compensator(health_logs, tmp_path):
+    one = make_report([health_logs], tmp_path / "1.html")
+    two = make_report([health_logs / "lugre4.h5", health_logs / "none.h5"], tmp_path / "2.html")
+    c1 = {e.label: e.color for e in one.scenarios[0].entries}
+    c2 = {e.label: e.color for e in two.scenarios[0].entries}
+    assert c1["lugre4"] == c2["lugre4"] == COMPENSATOR_COLORS["lugre4"]
+    assert len(set(c1.values())) == len(c1)
+
+
+def test_cells_units_and_quoted_command(health_logs, tmp_path, monkeypatch):
+    out = tmp_path / "r.html"
+    monkeypatch.setattr(sys, "argv", ["fcls", "report", str(health_logs), "--title", "a b",
+                                      "-o", str(out)])
+    r = CliRunner().invoke(main, sys.argv[1:])
+    assert r.exit_code == 0, r.output
+    assert "flagged: actuator saturated" in r.output
+    html = out.read_text()
+    assert shlex.join(sys.argv).replace("'", "&#39;") in html
+    assert "—–—" not in html
+    assert " 1<br>" not in html  # a dimensionless estimate prints no unit "1"
+
+
+def test_lugre1_k0_and_replay_records_the_preset(tmp_path):
+    assert parse_variant("lugre1:k=0").overrides == {"k": "0"}
+    write(make_config("run.duration=4", preset="spreeuwers1999"), tmp_path / "s.h5")
+    out = compensate(tmp_path / "s.h5", tmp_path / "rep",
+                     [parse_variant("off=lugre1:k=0")])
+    from fcls_cli.log import read_log
+    log = read_log(Path(out[0].path).parent / "off.h5")
+    assert log.config["preset"] == "spreeuwers1999"
+    assert log.config["compensator"]["k"] == 0.0
+    a = log.traces["a_hat"]
+    assert np.all(a == a[0])  # adaptation off: a_hat never moves
