@@ -23,9 +23,9 @@ from fcls_cli.metrics import (
     reversal_metrics,
     run_metrics,
 )
+from fcls_cli.replay import compensate, parse_variant
 from fcls_cli.report import make_report
 from fcls_cli.report.data import COMPENSATOR_COLORS, expand_inputs, rank
-from fcls_cli.replay import compensate, parse_variant
 from tests.conftest import make_config
 
 STAMP = "2000-01-01T00:00:00+00:00"

@@ -383,8 +383,10 @@ def _diff(a, b, prefix=""):
     return out
 
 
-def entry_from_log(path, options, thresholds=HealthThresholds()):
-    """Read one log and reduce it to a RunEntry with its PlotData."""
+def entry_from_log(path, options, thresholds=None):
+    """Read one log and reduce it to a RunEntry with its PlotData (``thresholds``:
+    the health checks', default :class:`HealthThresholds`)."""
+    thresholds = thresholds or HealthThresholds()
     log = logmod.read_log(path)
     log.require(["v_ref", "v_m"], "for the reversal analysis")
     s = log.signals
@@ -449,7 +451,7 @@ def _unit(units):
 
 
 def build_report(paths, baseline="none", options=None, title="", command="",
-                 generated_utc=None, thesis=None, thresholds=HealthThresholds()):
+                 generated_utc=None, thesis=None, thresholds=None):
     """Read every log, group them into scenarios and compute the comparisons.
 
     Parameters
@@ -467,6 +469,7 @@ def build_report(paths, baseline="none", options=None, title="", command="",
         Label -> the thesis's result, shown next to the tool's.
     """
     options = options or MetricOptions()
+    thresholds = thresholds or HealthThresholds()
     files = expand_inputs(paths)
     groups = []  # (key, description, entries)
     inputs = []

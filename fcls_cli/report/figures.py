@@ -61,7 +61,6 @@ def factor_bars(sc):
     fig, ax = plt.subplots(figsize=(7.5, 0.45 * len(rows) + 1.2))
     rows = rows[::-1]
     labels = [e.shown_label for e in rows]
-    vals = [e.factor for e in rows]
     healthy = [e for e in rows if not e.flagged] or rows
     hi = max(max(e.factor, e.factor_ci[1] if e.factor_ci and np.isfinite(e.factor_ci[1])
                  else e.factor) for e in healthy)
