@@ -73,6 +73,9 @@ class PlotData:
     period_t: np.ndarray | None = None
     period_bump: np.ndarray | None = None
     train_bump: np.ndarray | None = None
+    # per direction: (time from the reversal, median, q25, q75) of the error over the
+    # evaluated reversals, each in the full window [-pre, +post]
+    rev_env: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -408,9 +411,13 @@ def entry_from_log(path, options, thresholds=None):
     estimates = [(k, float(v[-1]), _unit(log.trace_units.get(k))) for k, v in
                  log.traces.items() if len(v)]
     length = planned if planned is not None else (t[-1] - t[0] if len(t) else 0.0)
+    curve = log.analysis.get("train_period_bump")
+    stop = (training or {}).get("early_stop")
+    if curve is not None and isinstance(stop, dict) and "curve_index" in stop:
+        curve = curve[:int(stop["curve_index"]) + 1]  # the weights kept are those of here
     health = run_health(s, log.traces, cfg.get("controller", {}),
-                        (t[0] if len(t) else 0.0) + options.warmup * length,
-                        log.analysis.get("train_period_bump"), log.events, thresholds)
+                        (t[0] if len(t) else 0.0) + options.warmup * length, curve,
+                        log.events, thresholds)
     plot = PlotData()
     e = v_ref - v_m
     plot.env_t, plot.env_lo, plot.env_hi = _decimate_envelope(t, e)
@@ -429,6 +436,7 @@ def entry_from_log(path, options, thresholds=None):
     if "train_period_bump" in an:
         plot.train_bump = an["train_period_bump"]
     dt = t[1] - t[0]
+    plot.rev_env = reversal_envelope(t, e, rm.reversals, options)
     for r in rm.reversals[-ZOOM_CANDIDATES:]:
         i0 = max(0, int((r.t - options.pre - t[0]) / dt))
         i1 = min(len(t), int((r.t + options.post - t[0]) / dt) + 1)
@@ -443,6 +451,31 @@ def entry_from_log(path, options, thresholds=None):
     entry.corners = sum(1 for r in rm.reversals if r.corner and not r.warmup)
     entry.replay_of, entry.assumed, entry.not_run = replay_provenance(log)
     return entry, (scenario_key(log), reference_head(log)), _describe(log)
+
+
+def reversal_envelope(t, e, reversals, options):
+    """Median and quartiles of the signed error (``e``, times -1 for reversals to -,
+    so that > 0 is lagging) across the evaluated reversals of each direction, on the
+    window's sample offsets: direction -> ``(tau, median, q25, q75)``."""
+    out = {}
+    if len(t) < 2:
+        return out
+    dt = t[1] - t[0]
+    n0, n1 = int(round(options.pre / dt)), int(round(options.post / dt))
+    tau = np.arange(-n0, n1 + 1) * dt
+    for d in ("+", "-"):
+        rows = []
+        for r in reversals:
+            if r.warmup or r.direction != d:
+                continue
+            k = int(round((r.t - t[0]) / dt))
+            if k - n0 >= 0 and k + n1 < len(e):
+                rows.append(e[k - n0:k + n1 + 1] * (1.0 if d == "+" else -1.0))
+        if rows:
+            a = np.vstack(rows)
+            q25, med, q75 = np.percentile(a, [25, 50, 75], axis=0)
+            out[d] = (tau, med, q25, q75)
+    return out
 
 
 def _unit(units):

@@ -235,9 +235,78 @@ def bump_per_period(sc):
     return _uri(fig)
 
 
+def signed_bumps(sc):
+    """Signed bump of every evaluated reversal, per compensator and direction:
+    above 0 the stick lags (sticks), below 0 it leads (overcompensation)."""
+    entries = [e for e in sc.entries
+               if any(not r["warmup"] for r in e.metrics["reversals"])]
+    if not entries:
+        return None
+    fig, ax = plt.subplots(figsize=(8, 0.5 * len(entries) + 1.6))
+    rng = np.random.default_rng(0)  # fixed jitter, so that a report is reproducible
+    values = []
+    for y, e in enumerate(entries[::-1]):
+        for d, off, marker in (("+", 0.15, "^"), ("-", -0.15, "v")):
+            v = np.array([r["bump_signed"] for r in e.metrics["reversals"]
+                          if not r["warmup"] and r["direction"] == d], float)
+            if not len(v):
+                continue
+            if not e.flagged:
+                values.append(v)
+            ax.plot(v, y + off + rng.uniform(-0.06, 0.06, len(v)), marker, ms=4,
+                    color=e.color, alpha=0.4 if e.flagged else 0.8, ls="none")
+    ax.set_yticks(range(len(entries)), [e.shown_label for e in entries[::-1]])
+    ax.axvline(0.0, color="k", lw=0.8)
+    lim = _limit(values, margin=1.15)
+    if lim:
+        ax.set_xlim(-lim, lim)
+    ax.set_xlabel("signed bump (rad/s): > 0 sticking (lags), < 0 overcompensation (leads); "
+                  "^ reversals to +, v to −", fontsize=8)
+    ax.grid(alpha=0.3, axis="x")
+    fig.tight_layout()
+    return _uri(fig)
+
+
+def reversal_envelopes(sc):
+    """Per compensator the median and quartiles of the error over all evaluated
+    reversals, one panel per direction."""
+    entries = [e for e in sc.entries if e.plot.rev_env]
+    if not entries:
+        return None
+    fig, axes = plt.subplots(1, 2, figsize=(9.5, 3.8), sharey=True)
+    lims = []
+    for ax, d, name in ((axes[0], "+", "reversals to +"), (axes[1], "-", "reversals to −")):
+        for e in entries:
+            env = e.plot.rev_env.get(d)
+            if env is None:
+                continue
+            tau, med, q25, q75 = env
+            if not e.flagged:  # a flagged run's band would cover the others
+                ax.fill_between(tau, q25, q75, color=e.color, alpha=0.25, lw=0)
+            ax.plot(tau, med, _style(e), color=e.color, label=e.shown_label, **_faint(e))
+            if not e.flagged:
+                lims.append(np.r_[q25, q75])
+        ax.axhline(0, color="k", lw=0.6)
+        ax.set_title(name, fontsize=9)
+        ax.set_xlabel("time from the reversal (s)")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("signed error (rad/s), > 0 lagging")
+    lim = _limit(lims, margin=1.15)
+    if lim:
+        axes[0].set_ylim(-lim, lim)
+    for ax in (axes[1], axes[0]):  # the legend where there are lines
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
+            break
+    fig.tight_layout()
+    return _uri(fig)
+
+
 FIGURES = (
     ("factors", factor_bars),
+    ("signed", signed_bumps),
     ("zoom", reversal_zoom),
+    ("envelope", reversal_envelopes),
     ("error", error_over_run),
     ("compensation", compensation_vs_velocity),
     ("estimates", estimator_traces),
