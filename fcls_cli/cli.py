@@ -225,10 +225,17 @@ Examples:
                    "log's generator).")
 @click.option("--run", "run", type=int, default=None, metavar="N",
               help="Which run of a log holding several (1-based).")
+@click.option("--train-drift", type=click.Choice(["start", "same"]), default="start",
+              show_default=True,
+              help="Friction drift while learning compensators train: start = none, the plant "
+                   "as at the start of the evaluation; same = the evaluation's drift law.")
+@click.option("--early-stop/--no-early-stop", default=True, show_default=True,
+              help="Keep a learning compensator's weights of its best training period where "
+                   "its learning curve ends more than 1.1 x above its minimum.")
 @click.option("--force", is_flag=True, help="Overwrite existing replay logs.")
 @click.pass_obj
 def compensate(v, log, out_dir, specs, params_file, sets, train_periods, weights, open_loop,
-               period, run, force):
+               period, run, train_drift, early_stop, force):
     """Replay a log offline at 1 kHz through each compensator (same PI, reference, plant).
 
     A rig log must state its PI settings (controller.K, tau_I, anti_windup, u_min,
@@ -239,7 +246,8 @@ def compensate(v, log, out_dir, specs, params_file, sets, train_periods, weights
     variants = [replay.parse_variant(s) for s in specs] or None
     periods = replay.DEFAULT_TRAIN_PERIODS if train_periods is None else train_periods
     outcomes = replay.compensate(log, out_dir, variants, params_file, sets, periods, weights,
-                                 open_loop, force, period=period, run=run)
+                                 open_loop, force, period=period, run=run,
+                                 train_drift=train_drift, early_stop=early_stop)
     if v.level >= 0:
         for note in getattr(outcomes, "notes", []):
             click.echo(f"note: {note}", err=True)
@@ -251,7 +259,10 @@ def compensate(v, log, out_dir, specs, params_file, sets, train_periods, weights
             if base and not open_loop:
                 line += f"  factor {base / o.median_bump:.3g}"
         if o.training.get("train_periods"):
-            line += f"  (trained {o.training['train_periods']} periods)"
+            stop = o.training.get("early_stop")
+            line += f"  (trained {o.training['train_periods']} periods" + (
+                f", early stopping: the weights after {stop['periods']} kept)" if stop
+                else ")")
         for ev in o.events:
             line += f"  [{ev['reason']} at t = {ev['t']:.3f} s]"
         v.result(line)

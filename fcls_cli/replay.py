@@ -40,6 +40,7 @@ from fcls_cli.config import (
     default_config,
 )
 from fcls_cli.errors import DataError, UsageError
+from fcls_cli.health import learning_upturn
 from fcls_cli.loop import estimate_open_loop, simulate
 from fcls_cli.metrics import median_bump
 from fcls_cli.references import (
@@ -52,6 +53,16 @@ from fcls_cli.references import (
 from fcls_cli.schema import apply_values
 
 DEFAULT_TRAIN_PERIODS = 150
+# how friction drift (disturbances.drift) acts while a learning compensator trains:
+# "start": not at all, the plant as it is at the start of the evaluation (the drift
+# restarts there at +0 %); "same": the evaluation's drift law (its time constant, so a
+# ramp reaches its end value after the evaluation's duration and stays there)
+TRAIN_DRIFT = ("start", "same")
+# early stopping of learning compensators: where the training's learning curve (the
+# largest bump per period, running median of 5 periods: health.learning_upturn) ends
+# more than STOP_TOLERANCE times above its minimum, the weights of the minimum's period
+# are kept (the training is rerun to that period: the runs are deterministic)
+STOP_TOLERANCE = 1.1
 # controller keys a rig log (or --set) must state: they define the loop being replayed
 PI_REQUIRED = ("K", "tau_I", "anti_windup", "u_min", "u_max")
 # controller keys that may default (with a printed note): the plain PI, no delay
@@ -429,7 +440,7 @@ class ReplayOutcomes(list):
 
 def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
                train_periods=DEFAULT_TRAIN_PERIODS, weights=None, open_loop=False, force=False,
-               progress=None, period=None, run=None):
+               progress=None, period=None, run=None, train_drift="start", early_stop=True):
     """Replay ``log_path`` through each compensator; write ``out_dir/<label>.h5``.
 
     Parameters
@@ -458,6 +469,13 @@ def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
         The reference period in s (default: the generator's, or detected from v_ref).
     run : int, optional
         Which run (1-based) of a log that holds several.
+    train_drift : str
+        ``"start"``: learning compensators train without the friction drift, on the
+        plant as it is when the evaluation starts; ``"same"``: under the evaluation's
+        drift law (``TRAIN_DRIFT``).
+    early_stop : bool
+        Keep a learning compensator's weights of its best training period where the
+        training ends more than ``STOP_TOLERANCE`` times worse.
 
     Returns
     -------
@@ -478,6 +496,8 @@ def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
     check_sets(sets, variants)
     if train_periods < 0:
         raise UsageError("--train-periods must be >= 0")
+    if train_drift not in TRAIN_DRIFT:
+        raise UsageError(f"--train-drift {train_drift!r}: choose one of {', '.join(TRAIN_DRIFT)}")
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise UsageError(f"{out_dir}: exists and is not a directory")
@@ -542,7 +562,7 @@ def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
             continue
         interrupt.check()
         state, training, curve = _train(log, ref, v, cfgs[v.label], saved, train_periods,
-                                        open_loop)
+                                        open_loop, train_drift, early_stop)
         reason = _learned_nothing(state, training)
         if reason:
             refuse(v, reason)
@@ -606,7 +626,24 @@ def learning_obstacle(cfg, ref, train_periods, open_loop, saved, no_period):
     return None
 
 
-def _train(log, ref, variant, cfg, saved, train_periods, open_loop):
+def training_drift(train_cfg, eval_duration, train_drift):
+    """Set the training run's drift (``TRAIN_DRIFT``); the words for the record, or None
+    where the plant does not drift."""
+    dist = train_cfg["disturbances"]
+    if dist.get("drift", "none") == "none" or not dist.get("drift_amount"):
+        return None
+    if train_drift == "start":
+        dist["drift"] = "none"
+        return ("without the drift: the plant as at the start of the evaluation, where the "
+                "drift restarts at +0 %")
+    if dist.get("drift_tau", 0.0) <= 0.0:
+        dist["drift_tau"] = eval_duration  # a ramp's default: the evaluation's duration
+    return (f"under the evaluation's drift ({dist['drift']}, {dist['drift_amount']:+g} with "
+            f"time constant {dist['drift_tau']:g} s from the start of training)")
+
+
+def _train(log, ref, variant, cfg, saved, train_periods, open_loop, train_drift="start",
+           early_stop=True):
     """Train one learning compensator: ``(state, training record, learning curve)``."""
     training, curve = {}, {}
     state = None
@@ -616,6 +653,9 @@ def _train(log, ref, variant, cfg, saved, train_periods, open_loop):
     if train_periods > 0 and not open_loop:
         train_ref = training_reference(log, ref, train_periods)
         train_cfg = copy.deepcopy(cfg)
+        drift = training_drift(train_cfg, cfg["run"]["duration"], train_drift)
+        if drift:
+            training["drift"] = drift
         train_cfg["run"]["duration"] = len(train_ref.v_ref) / cfg["run"]["sample_rate_hz"]
         trained = simulate(train_cfg, reference=train_ref, comp_state=state)
         state = trained.state
@@ -625,8 +665,36 @@ def _train(log, ref, variant, cfg, saved, train_periods, open_loop):
         training["training_events"] = trained.events
         curve = {f"train_{k}": v for k, v in trained.analysis.items()}
         del trained
+        stop = _early_stop(curve, ref.period, train_periods) if early_stop else None
+        if stop is not None:
+            best, index, ratio = stop
+            best_ref = training_reference(log, ref, best)
+            train_cfg["run"]["duration"] = len(best_ref.v_ref) / cfg["run"]["sample_rate_hz"]
+            state = simulate(train_cfg, reference=best_ref, comp_state=saved[0] if saved
+                             else None).state
+            training["early_stop"] = {
+                "periods": best, "curve_index": index, "end_ratio": ratio,
+                "rule": f"the learning curve ended {ratio:.3g} x above its minimum (more "
+                        f"than {STOP_TOLERANCE:g} x): the weights after {best} of "
+                        f"{train_periods} periods are kept"}
     training.setdefault("train_periods", 0)
     return state, training, curve
+
+
+def _early_stop(curve, period, train_periods):
+    """``(periods, curve index, end / minimum)`` where early stopping applies, or None."""
+    bumps, times = curve.get("train_period_bump"), curve.get("train_period_t")
+    if bumps is None or times is None or not period:
+        return None
+    up = learning_upturn(bumps)
+    if up is None or up[0] <= STOP_TOLERANCE:
+        return None
+    index = up[1] - 1
+    # the bump of period k is made by the weights learned in the k periods before it
+    best = int(round(float(times[index]) / period - 0.5))
+    if not 1 <= best < train_periods:
+        return None
+    return best, index, up[0]
 
 
 def _learned_nothing(state, training):

@@ -294,3 +294,63 @@ def test_lugre1_k0_and_replay_records_the_preset(tmp_path):
     assert log.config["compensator"]["k"] == 0.0
     a = log.traces["a_hat"]
     assert np.all(a == a[0])  # adaptation off: a_hat never moves
+
+
+def test_learning_trains_on_the_plant_as_evaluated(tmp_path):
+    from fcls_cli.replay import training_drift
+
+    cfg = make_config("run.duration=20", "disturbances.drift=ramp",
+                      "disturbances.drift_amount=0.3")
+    start = {"disturbances": dict(cfg["disturbances"])}
+    assert "start of the evaluation" in training_drift(start, 20.0, "start")
+    assert start["disturbances"]["drift"] == "none"
+    same = {"disturbances": dict(cfg["disturbances"])}
+    assert "evaluation's drift" in training_drift(same, 20.0, "same")
+    assert same["disturbances"]["drift"] == "ramp" and same["disturbances"]["drift_tau"] == 20.0
+    assert training_drift({"disturbances": {"drift": "none"}}, 20.0, "start") is None
+    write(cfg, tmp_path / "drift.h5")
+    out = compensate(tmp_path / "drift.h5", tmp_path / "rep", [parse_variant("lfffc")],
+                     train_periods=2)
+    lf = next(o for o in out if o.label == "lfffc")
+    assert lf.training["drift"].startswith("without the drift")
+    html = tmp_path / "r.html"
+    rep = make_report([tmp_path / "rep"], html)
+    assert "without the drift" in html.read_text()
+    figs = rep.scenarios[0].figures
+    assert {"signed", "envelope", "factors", "zoom"} <= set(figs)
+    with pytest.raises(Exception, match="train-drift"):
+        compensate(tmp_path / "drift.h5", tmp_path / "rep2", [parse_variant("lfffc")],
+                   train_periods=2, train_drift="later")
+
+
+@pytest.fixture(scope="module")
+def diverging(tmp_path_factory):
+    """lfffc on spreeuwers1999/turnaround: the learning curve bottoms out, then rises."""
+    d = tmp_path_factory.mktemp("diverging")
+    write(make_config("run.duration=20", preset="spreeuwers1999", reference="turnaround"),
+          d / "sp.h5")
+    return d
+
+
+def test_lfffc_early_stopping_keeps_longer_training_within_tolerance(diverging):
+    from fcls_cli.replay import STOP_TOLERANCE
+
+    d = diverging
+    short = compensate(d / "sp.h5", d / "short", [parse_variant("lfffc")], train_periods=80)
+    long = compensate(d / "sp.h5", d / "long", [parse_variant("lfffc")], train_periods=300)
+    raw = compensate(d / "sp.h5", d / "raw", [parse_variant("lfffc")], train_periods=300,
+                     early_stop=False)
+    bump = {name: next(o for o in out if o.label == "lfffc").median_bump
+            for name, out in (("short", short), ("long", long), ("raw", raw))}
+    lf = next(o for o in long if o.label == "lfffc")
+    assert lf.training["early_stop"]["periods"] < 300
+    assert lf.training["early_stop"]["end_ratio"] > STOP_TOLERANCE
+    assert bump["raw"] > 5 * bump["short"]  # the divergence the issue reports
+    assert bump["long"] <= 1.25 * bump["short"]  # longer training no longer makes it worse
+    # the diverged training is flagged by the report; the early-stopped one is not
+    rep = make_report([d / "raw" / "none.h5", d / "raw" / "lfffc.h5", d / "long" / "lfffc.h5"],
+                      d / "r.html")
+    by = {e.label: e for e in rep.scenarios[0].entries}
+    assert any("learning curve ends" in f for f in by["lfffc (raw/lfffc.h5)"].flags)
+    assert not by["lfffc (long/lfffc.h5)"].flagged
+    assert "early stopping" in (d / "r.html").read_text()
