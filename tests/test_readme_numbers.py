@@ -25,7 +25,8 @@ SIMULATION = {
         ["lugre4", "lugre4-20kHz", "lugre4-zero", "lugre4_robust"],
 }
 RIG = {
-    "lfffc standard (150 training periods)": ["lfffc"],
+    "lfffc standard (150 training periods; early stopping keeps period 102's weights)":
+        ["lfffc"],
     "lfffc two-distribution": ["lfffc2"],
     "coulomb, all adjustments (tanh 4, margin 4, two directions)": ["coulomb-all"],
     "lugre1, exact / naive forward Euler": ["lugre1", "lugre1-naive"],
