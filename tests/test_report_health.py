@@ -237,6 +237,15 @@ def test_turnaround_run_reports_the_corner_rule(tmp_path):
     keep = make_report([tmp_path], tmp_path / "k.html", options=MetricOptions(corner="keep"))
     assert all(e.corners for e in keep.scenarios[0].entries)
     assert "falls inside the evaluated window" in " ".join(keep.scenarios[0].notes)
+    r = CliRunner().invoke(main, ["report", str(tmp_path), "-o", str(tmp_path / "c.html"),
+                                  "--corner", "keep", "--ci-level", "0.9", "--seed", "4"])
+    assert r.exit_code == 0, r.output
+    html = (tmp_path / "c.html").read_text()
+    assert "corners: keep, 90 % intervals (2000 resamples, seed 4)" in html
+    assert "90 % CI" in html and "is not shortened at the reference" in html
+    r = CliRunner().invoke(main, ["report", str(tmp_path), "-o", str(tmp_path / "d.html"),
+                                  "--ci-level", "1.5"])
+    assert r.exit_code == 2 and "--ci-level" in r.output
 
 
 # --- the smaller items ------------------------------------------------------------------
