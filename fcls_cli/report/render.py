@@ -9,6 +9,7 @@ import jinja2
 
 from fcls_cli.errors import UsageError
 from fcls_cli.metrics import CORNER_JUMP, MIN_POST
+from fcls_cli.replay import STOP_TOLERANCE
 
 
 def _templates():
@@ -73,4 +74,5 @@ def environment(templates=TEMPLATES):
 def render(report, templates=TEMPLATES):
     """The report as HTML text."""
     return environment(templates).get_template("report.html.j2").render(
-        report=report, corner_jump=CORNER_JUMP, min_post=MIN_POST)
+        report=report, corner_jump=CORNER_JUMP, min_post=MIN_POST,
+        stop_tolerance=STOP_TOLERANCE)
