@@ -1,0 +1,70 @@
+"""Identification errors on a foreign-log set: export, ``fcls import``, ``fcls identify``.
+
+Usage (from the repository root)::
+
+    .venv/bin/python -m tests.foreign_accuracy RIG_LIKE            # sensors stated
+    .venv/bin/python -m tests.foreign_accuracy RIG_LIKE --unstated # sensors inferred
+    .venv/bin/python -m tests.foreign_accuracy SERVO --seed 0
+
+Prints each parameter's error against the set's truth, its standard error, what was
+not identified and the identify time. The README's foreign-log numbers come from here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+import tomllib
+from pathlib import Path
+
+from click.testing import CliRunner
+
+from fcls_cli.cli import main as fcls
+from tests import foreign as F
+
+
+def run(rig_name, stated=True, seed=0, directory=None):
+    """Identify a whole foreign set; returns ``(doc, seconds, truth dict)``."""
+    rig = getattr(F, rig_name)
+    out = Path(directory or tempfile.mkdtemp(prefix="fcls-foreign-"))
+    recs = F.rig_set_for(out / "csv", rig, seed=seed, stated=stated)
+    logs = []
+    for csv, mp, _, _ in recs:
+        o = out / f"{csv.stem}.h5"
+        r = CliRunner().invoke(fcls, ["import", str(csv), "--mapping", str(mp), "-o", str(o),
+                                      "--force"])
+        if r.exit_code:
+            raise SystemExit(f"import {csv}: {r.output}")
+        logs.append(str(o))
+    t0 = time.perf_counter()
+    r = CliRunner().invoke(fcls, ["identify", *logs, "-o", str(out / "p.toml"), "--force"])
+    elapsed = time.perf_counter() - t0
+    if r.exit_code:
+        raise SystemExit(f"identify: {r.output}")
+    t = rig.truth
+    truth = {"J": t.J, "Fc_pos": t.Fc_pos, "Fc_neg": t.Fc_neg, "sigma2": t.sigma2,
+             "sigma0": t.sigma0, "Fs_pos": t.Fs_pos, "Fs_neg": t.Fs_neg, "vs": t.vs}
+    return tomllib.loads((out / "p.toml").read_text()), elapsed, truth
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("rig", choices=["RIG_LIKE", "SERVO"])
+    ap.add_argument("--unstated", action="store_true", help="no [sensors] in the mappings")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    doc, elapsed, truth = run(args.rig, not args.unstated, args.seed)
+    for k, v in truth.items():
+        got = doc["plant"].get(k)
+        se = doc.get("uncertainty", {}).get(k)
+        if got is None:
+            print(f"{k:8} not identified: {doc['not_identified'].get(k, '')[:100]}")
+        else:
+            print(f"{k:8} {100 * (got / v - 1):+.1f} %  (se {100 * (se or 0) / v:.1f} %)"
+                  + ("  [caveat]" if k.split("_")[0] in doc.get("caveats", {}) else ""))
+    print(f"identify {elapsed:.1f} s, {len(doc['fit'])} logs in [fit]")
+
+
+if __name__ == "__main__":
+    main()
