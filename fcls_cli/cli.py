@@ -6,14 +6,19 @@ parameters, outputs). Every error is one line on stderr, without traceback.
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
+import logging
 import os
 import sys
+import warnings
 
 import click
 
-from fcls_cli import __version__
+from fcls_cli import __version__, outputs
 from fcls_cli.errors import FclsError
+from fcls_cli.outputs import shown
 
 EPILOG_SIMULATE = """\b
 Examples:
@@ -38,10 +43,20 @@ class FclsGroup(click.Group):
     """Turns library errors into one-line messages; SIGTERM behaves like Ctrl-C."""
 
     def invoke(self, ctx):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                return self._invoke(ctx)
+            finally:
+                _show_library_warnings(ctx, caught)
+
+    def _invoke(self, ctx):
         try:
-            return super().invoke(ctx)
+            result = super().invoke(ctx)
+            sys.stdout.flush()  # a full stdout device is an error here, not at exit
+            return result
         except FclsError as exc:
-            raise CommandError(str(exc), exc.exit_code) from None
+            raise CommandError(shown(str(exc), 400), exc.exit_code) from None
         except click.UsageError as exc:
             # click's own usage errors: keep them to one line as well
             raise CommandError(exc.format_message(), 2) from None
@@ -49,17 +64,53 @@ class FclsGroup(click.Group):
                 SystemExit):
             raise
         except BrokenPipeError:  # `fcls ... | head`: the reader left; stop quietly
-            devnull = os.open(os.devnull, os.O_WRONLY)
-            os.dup2(devnull, sys.stdout.fileno())
+            _silence_stdout()
             raise SystemExit(0) from None
         except MemoryError:
             raise CommandError("out of memory", 1) from None
+        except RecursionError:
+            raise CommandError("an input is nested too deeply to read", 1) from None
+        except OSError as exc:  # stdout or a file the library did not name (full disk, EIO)
+            _silence_stdout()
+            where = f"{shown(exc.filename)}: " if exc.filename else "standard output: " \
+                if exc.errno in (errno.ENOSPC, errno.EIO, errno.EDQUOT) else ""
+            raise CommandError(f"{where}{exc.strerror or type(exc).__name__}", 1) from None
         except Exception as exc:  # a bug: still one line, the traceback with -vv
             if ctx.obj is not None and getattr(ctx.obj, "level", 0) >= 2:
                 raise
             first = str(exc).splitlines()[0] if str(exc) else ""
             raise CommandError(f"internal error: {type(exc).__name__}: {first} "
                                "(rerun with -vv for the traceback)", 1) from None
+
+
+def _silence_stdout():
+    """Point stdout at /dev/null, so that the flush at exit cannot fail again."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+
+
+def _show_library_warnings(ctx, caught):
+    """Library warnings (numpy, matplotlib): once each, in one line, with -v only."""
+    level = getattr(ctx.obj, "level", 0) if ctx.obj is not None else 0
+    if level < 1:
+        return
+    seen = set()
+    for w in caught:
+        text = f"{w.category.__name__}: {str(w.message).splitlines()[0] if str(w.message) else ''}"
+        if text not in seen:
+            seen.add(text)
+            click.echo(f"warning: a library reported {shown(text)}", err=True)
+
+
+@contextlib.contextmanager
+def _outputs(v, force):
+    """The output session of one writing command (stale temporary files reported)."""
+    note = (lambda m: click.echo(f"note: {m}", err=True)) if v.level >= 0 else None
+    with outputs.session(force, note):
+        yield
 
 
 class Verbosity:
@@ -103,6 +154,7 @@ def main(ctx, verbose, quiet):
     from fcls_cli import interrupt
 
     interrupt.install()
+    logging.getLogger("matplotlib").setLevel(logging.ERROR)
     ctx.obj = Verbosity(-1 if quiet else verbose)
 
 
@@ -146,9 +198,9 @@ def run_options(f):
                      help="Parameter preset: fcls2001 or spreeuwers1999."),
         click.option("--set", "sets", multiple=True, metavar="SECTION.KEY=VALUE",
                      help="Set one configuration key (repeatable; see `fcls keys`)."),
-        click.option("--config", "config_file", type=click.Path(dir_okay=False),
+        click.option("--config", "config_file", type=click.Path(),
                      help="TOML file with the same sections and keys as --set."),
-        click.option("--params", "params_file", type=click.Path(dir_okay=False),
+        click.option("--params", "params_file", type=click.Path(),
                      help="Plant parameters: a [plant] table (as `fcls identify` writes)."),
         click.option("--seed", type=int, default=None, help="Random seed (default 0)."),
     ]
@@ -178,7 +230,9 @@ def simulate(v, preset, sets, config_file, params_file, seed, reference, duratio
     n = int(round(cfg["run"]["duration"] * cfg["run"]["sample_rate_hz"]))
     bar, update = _progress(n, v)
     try:
-        result = runner.run_simulation(cfg, out, force=force, title=title, progress=update)
+        with _outputs(v, force):
+            result = runner.run_simulation(cfg, out, force=force, title=title,
+                                           progress=update, inputs=[config_file, params_file])
     finally:
         if bar is not None:
             bar.render_finish()
@@ -204,18 +258,18 @@ Examples:
 
 @main.command(epilog=EPILOG_COMPENSATE)
 @verbosity_options
-@click.argument("log", type=click.Path(dir_okay=False))
+@click.argument("log", type=click.Path())
 @click.option("-o", "--output", "out_dir", required=True, type=click.Path(file_okay=False),
               help="Output directory: one replay log per compensator, <label>.h5.")
 @click.option("--compensator", "specs", multiple=True, metavar="[LABEL=]NAME[:KEY=VALUE,...]",
               help="Compensator to replay (repeatable; default: all). `none` is always added.")
-@click.option("--params", "params_file", type=click.Path(dir_okay=False),
+@click.option("--params", "params_file", type=click.Path(),
               help="Identified plant ([plant] table); required for a rig log.")
 @click.option("--set", "sets", multiple=True, metavar="SECTION.KEY=VALUE",
               help="Run keys (sensors, controller, ...), or compensator.KEY / NAME.KEY.")
 @click.option("--train-periods", type=int, default=None,
               help="Reference periods a learning compensator trains for first (default 150).")
-@click.option("--weights", type=click.Path(dir_okay=False),
+@click.option("--weights", type=click.Path(),
               help="Start learning compensators from the weights saved in this log.")
 @click.option("--open-loop", is_flag=True,
               help="Run each compensator on the logged signals, with no plant.")
@@ -237,8 +291,9 @@ def compensate(v, log, out_dir, specs, params_file, sets, train_periods, weights
 
     variants = [replay.parse_variant(s) for s in specs] or None
     periods = replay.DEFAULT_TRAIN_PERIODS if train_periods is None else train_periods
-    outcomes = replay.compensate(log, out_dir, variants, params_file, sets, periods, weights,
-                                 open_loop, force, period=period, run=run)
+    with _outputs(v, force):
+        outcomes = replay.compensate(log, out_dir, variants, params_file, sets, periods,
+                                     weights, open_loop, force, period=period, run=run)
     if v.level >= 0:
         for note in getattr(outcomes, "notes", []):
             click.echo(f"note: {note}", err=True)
@@ -306,8 +361,11 @@ def report(v, logs, out, json_path, csv_path, baseline, title, thesis, pre, post
         raise UsageError("--pre >= 0, --post > 0, --stuck-threshold >= 0, 0 <= --warmup < 1")
     options = MetricOptions(pre=pre, post=post, stuck_threshold=stuck_threshold, warmup=warmup)
     command = " ".join(["fcls", *sys.argv[1:]]) if sys.argv else "fcls report"
-    rep = make_report(logs, out, json_path, csv_path, baseline, options, title, command, thesis,
-                      force, figures_dir=figures_dir)
+    with _outputs(v, force):
+        outputs.plan([out, json_path, csv_path], logs, force, [figures_dir],
+                     may_create_dirs=False)
+        rep = make_report(logs, out, json_path, csv_path, baseline, options, title, command,
+                          thesis, force, figures_dir=figures_dir)
     v.result(f"wrote {out}: {len(rep.inputs)} logs in {len(rep.scenarios)} scenario(s)")
     for sc in rep.scenarios:
         for e in sc.entries:
@@ -357,8 +415,10 @@ def identify(v, logs, out, report_path, experiments, assumptions, v_min, forgett
     from fcls_cli.identify import run as idrun
 
     command = " ".join(["fcls", *sys.argv[1:]]) if sys.argv else "fcls identify"
-    result = idrun.run_identify(logs, out, report_path, list(experiments) or None, assumptions,
-                                v_min, forgetting, zeta, force, command)
+    with _outputs(v, force):
+        outputs.plan([out, report_path], logs, force)
+        result = idrun.run_identify(logs, out, report_path, list(experiments) or None,
+                                    assumptions, v_min, forgetting, zeta, force, command)
     for note in result.notes:
         v.note(note)
     for warning in result.warnings:
@@ -391,13 +451,13 @@ Examples:
 
 @main.command("import", epilog=EPILOG_IMPORT)
 @verbosity_options
-@click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.argument("files", nargs=-1, required=True, type=click.Path())
 @click.option("-o", "--output", "out", required=True, type=click.Path(),
               help="The log to write (several files: one log, one run per file); or a "
                    "directory (existing, or ending in /): one log per file, STEM.h5.")
 @click.option("--columns", default=None, metavar="SIG,SIG,... | SIG=COL,...",
               help="Column map: signals in column order, or SIGNAL=NAME/INDEX pairs.")
-@click.option("--mapping", type=click.Path(dir_okay=False),
+@click.option("--mapping", type=click.Path(),
               help="TOML with [columns], [calibration.SIGNAL] gain/offset, [import] rate_hz, "
                    "and the rig's [sensors], [plant], [controller], [run] keys.")
 @click.option("--calibration", multiple=True, metavar="SIGNAL=GAIN,OFFSET",
@@ -421,9 +481,11 @@ def import_(v, files, out, columns, mapping, calibration, sets, rate, experiment
     """
     from fcls_cli import importers
 
-    written = importers.import_files(
-        files, out, importers.parse_columns(columns) if columns else None,
-        importers.parse_calibration(calibration), rate, mapping, experiment, title, force, sets)
+    with _outputs(v, force):
+        written = importers.import_files(
+            files, out, importers.parse_columns(columns) if columns else None,
+            importers.parse_calibration(calibration), rate, mapping, experiment, title, force,
+            sets)
     for path, log in written:
         runs = len(log.run_slices())
         v.result(f"wrote {path}: {log.n} samples at {log.attrs['sample_rate_hz']:g} Hz"

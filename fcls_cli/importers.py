@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fcls_cli import __version__
+from fcls_cli import __version__, outputs
 from fcls_cli import config as cfgmod
 from fcls_cli import log as logmod
 from fcls_cli.errors import DataError, UsageError
@@ -529,15 +529,16 @@ def _assemble(runs, rig, rate_source, cols, cal, experiment, title, mapping):
                run_files=files if len(runs) > 1 else None)
 
 
-def _targets(paths, out, force):
-    """[(output path, [input indexes])]: one log of every input, or one per input."""
+def _targets(paths, out, force, inputs=()):
+    """[(output path, [input indexes])]: one log of every input, or one per input.
+
+    Checked by the output layer (:func:`fcls_cli.outputs.plan`) against ``paths`` and
+    the other ``inputs`` (the mapping file).
+    """
     text = os.fspath(out)
     out = Path(out)
     if out.is_dir() or text.endswith(("/", os.sep)):
-        if out.exists() and not out.is_dir():
-            raise UsageError(f"{text}: exists and is not a directory")
-        if not out.exists() and not out.parent.is_dir():
-            raise UsageError(f"{text}: output directory {out.parent} does not exist")
+        outputs.check_output_dir(out)
         seen = {}
         targets = []
         for i, src in enumerate(paths):
@@ -546,18 +547,12 @@ def _targets(paths, out, force):
                 raise UsageError(f"{paths[seen[target]]} and {src} would both be written to "
                                  f"{target}")
             seen[target] = i
-            if target.is_dir():
-                raise UsageError(f"{target}: is a directory")
-            if target.exists() and not force:
-                raise UsageError(f"{target}: exists; use --force to overwrite")
             targets.append((target, [i]))
+        if out.is_dir():
+            outputs.plan([t for t, _ in targets], [*paths, *inputs], force, [out])
     else:
-        logmod.check_output(out, force)
+        outputs.plan([out], [*paths, *inputs], force)
         targets = [(out, list(range(len(paths))))]
-    inputs = {p.resolve() for p in paths if p.exists()}
-    for target, _ in targets:
-        if target.resolve() in inputs:
-            raise UsageError(f"{target}: is also an input")
     return targets
 
 
@@ -620,7 +615,7 @@ def import_files(paths, out, columns=None, calibration=None, rate=None, mapping=
         rig.setdefault("run", {})["sample_rate_hz"] = float(rate)
         rate_source = "--rate"
     _check_rig(rig)
-    targets = _targets(paths, out, force)
+    targets = _targets(paths, out, force, [mapping])
     delimiter = m.options.get("delimiter")
     runs = [_read_run(p, cols, cal, delimiter) for p in paths]
     logs = {target: _assemble([runs[i] for i in idx], rig, rate_source, cols, cal, experiment,
@@ -631,7 +626,7 @@ def import_files(paths, out, columns=None, calibration=None, rate=None, mapping=
     if created:
         out_dir.mkdir()
     try:
-        back = logmod.write_logs(logs)
+        back = logmod.write_logs(logs, force=force)
     except BaseException:
         if created and not any(out_dir.iterdir()):
             out_dir.rmdir()

@@ -7,7 +7,6 @@ run never leaves a truncated log under the final name.
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import datetime as _dt
 import hashlib
@@ -20,7 +19,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from fcls_cli import interrupt
+from fcls_cli import outputs
 from fcls_cli.errors import DataError, UsageError
 
 FORMAT = "fcls-log"
@@ -190,71 +189,18 @@ def sha256(path):
 
 
 def check_output(path, force):
-    """Refuse an output whose directory is missing, or that exists without ``force``."""
-    path = Path(path)
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise UsageError(f"{path}: output directory {parent} does not exist")
-    if path.exists() and not force:
-        raise UsageError(f"{path}: exists; use --force to overwrite")
-    if path.is_dir():
-        raise UsageError(f"{path}: is a directory")
-
-
-@contextlib.contextmanager
-def atomic_output(path):
-    """Yield a temporary path beside ``path``; rename it to ``path`` on success.
-
-    The temporary file is removed on any exception, KeyboardInterrupt and
-    SystemExit included.
-    """
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        yield tmp
-        interrupt.check()
-        os.replace(tmp, path)
-    finally:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
-
-
-@contextlib.contextmanager
-def _renamed_together():
-    """Collect ``(tmp, target)`` pairs; rename them all on success, else remove the temps.
-
-    The one all-or-nothing commit of :func:`write_files_atomically` and
-    :func:`write_logs`: an interruption is checked before the first rename.
-    """
-    tmps = []
-    try:
-        yield tmps
-        interrupt.check()
-        while tmps:
-            tmp, path = tmps.pop(0)
-            os.replace(tmp, path)
-    finally:
-        for tmp, _ in tmps:
-            with contextlib.suppress(FileNotFoundError):
-                tmp.unlink()
+    """Check one output before any work (see :func:`fcls_cli.outputs.check_output`)."""
+    outputs.check_output(path, force)
 
 
 def write_files_atomically(files):
-    """Write ``{path: text or bytes}`` all or nothing.
+    """Write ``{path: text or bytes}`` all or nothing (:func:`fcls_cli.outputs.write_files`).
 
-    Each file goes to a temporary name beside its target; only when every one is
-    complete are they renamed into place. On any exception (interruption included)
-    the temporary files are removed and no target is touched.
+    Each file goes to a temporary name beside its target, flushed and fsynced; only
+    when every one is complete are they put in place. On any exception (interruption
+    included) the temporary files are removed and no target is touched.
     """
-    with _renamed_together() as tmps:
-        for path, content in files.items():
-            path = Path(path)
-            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-            tmps.append((tmp, path))
-            if isinstance(content, bytes):
-                tmp.write_bytes(content)
-            else:
-                tmp.write_text(content, encoding="utf-8")
+    outputs.write_files(files)
 
 
 def _dataset(group, name, data, units):
@@ -269,7 +215,7 @@ def _dataset(group, name, data, units):
     return ds
 
 
-def write_log(log, path, created_utc=None):
+def write_log(log, path, created_utc=None, force=None):
     """Write ``log`` to ``path`` via a temporary file renamed when complete.
 
     Parameters
@@ -281,11 +227,18 @@ def write_log(log, path, created_utc=None):
         the log's content, so equal logs give equal files but for this.
     """
     _check_writable(log, path)
-    with atomic_output(path) as tmp:
-        _write_h5(log, tmp, created_utc)
+    with outputs.Transaction(force) as tx:
+        tx.stage(path, lambda fh: _write_h5(log, fh, created_utc, path))
+        tx.commit()
 
 
-def write_logs(logs, created_utc=None, verify=True):
+def write_log_staged(tx, log, path, created_utc=None):
+    """Stage ``log`` for ``path`` in the :class:`fcls_cli.outputs.Transaction` ``tx``."""
+    _check_writable(log, path)
+    return tx.stage(path, lambda fh: _write_h5(log, fh, created_utc, path))
+
+
+def write_logs(logs, created_utc=None, verify=True, force=None):
     """Write several logs all or nothing; return them as read back (when ``verify``).
 
     Parameters
@@ -296,19 +249,21 @@ def write_logs(logs, created_utc=None, verify=True):
     verify : bool
         Read every temporary file back with :func:`read_log` before any is renamed
         into place, so a log the reader would refuse is never written.
+    force : bool, optional
+        ``--force`` (see :class:`fcls_cli.outputs.Transaction`): without it a target
+        is created exclusively.
 
     Each log goes to a temporary name beside its target; only when every one is
     complete (and verified) are they renamed. On any exception (interruption
     included) the temporary files are removed and no target is touched.
     """
     back = {}
-    with _renamed_together() as tmps:
+    with outputs.Transaction(force) as tx:
         for path, log in logs.items():
             path = Path(path)
             _check_writable(log, path)
-            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-            tmps.append((tmp, path))
-            _write_h5(log, tmp, created_utc)
+            tmp = tx.stage(path, lambda fh, log=log, path=path: _write_h5(log, fh, created_utc,
+                                                                          path))
             if verify:
                 try:
                     got = read_log(tmp)
@@ -316,10 +271,16 @@ def write_logs(logs, created_utc=None, verify=True):
                     raise DataError(str(exc).replace(str(tmp), str(path), 1)) from None
                 got.path = path
                 back[path] = got
+        tx.commit()
     return back
 
 
 def _check_writable(log, path):
+    if log.n < 2:
+        why = f" ({log.events[0]['reason']} at t = {log.events[0]['t']:g} s)" if log.events \
+            else ""
+        raise DataError(f"{outputs.shown(path)}: the run holds {log.n} sample(s){why}; a log "
+                        "needs at least 2; nothing written")
     for key in ("title", "label", "config", "parent"):
         if "\x00" in str(log.attrs.get(key, "")):
             raise UsageError(f"{path}: the {key} contains a NUL character, which HDF5 cannot store")
@@ -361,48 +322,66 @@ def check_runs(runs, n, files, where):
     return runs
 
 
-def _write_h5(log, tmp, created_utc):
-    with h5py.File(tmp, "w", track_order=True) as f:
-        f.attrs["fcls_format"] = FORMAT
-        f.attrs["fcls_format_version"] = FORMAT_VERSION
-        f.attrs["created_utc"] = created_utc or utc_now()
-        for key in ("source", "producer", "title", "compensator", "label", "config",
-                    "parent", "training"):
-            if key in log.attrs:
-                f.attrs[key] = str(log.attrs[key])
-        f.attrs["sample_rate_hz"] = float(log.attrs["sample_rate_hz"])
-        sig = f.create_group("signals", track_order=True)
-        for name, data in log.signals.items():
-            _dataset(sig, name, data, log.units.get(name, SIGNAL_UNITS.get(name, "")))
-        comp = f.create_group("compensator", track_order=True)
-        for name, data in log.traces.items():
-            _dataset(comp, name, data, log.trace_units.get(name, ""))
-        if log.state:
-            st = comp.create_group("state", track_order=True)
-            for name, data in log.state.items():
-                arr = np.atleast_1d(np.asarray(data, dtype=np.float64))
-                st.create_dataset(name, data=arr, track_times=False)
-        if log.analysis:
-            an = f.create_group("analysis", track_order=True)
-            for name, data in log.analysis.items():
-                ds = an.create_dataset(name, data=np.asarray(data, dtype=np.float64),
-                                       track_times=False)
-                ds.attrs["units"] = log.analysis_units.get(name, "")
-        ev = f.create_group("events", track_order=True)
-        if log.events:
-            ds = ev.create_dataset("t", data=np.array([e["t"] for e in log.events]),
+def _write_h5(log, fh, created_utc, target):
+    """Write ``log`` as HDF5 into the open binary file ``fh`` (a temporary file).
+
+    The bytes go through a guard (:func:`fcls_cli.outputs.guarded`): a full disk or an
+    I/O error never reaches the HDF5 library; it is raised once, after the file is
+    closed, as an OutputError naming ``target``.
+    """
+    guard = outputs.guarded(fh)
+    try:
+        with h5py.File(guard, "w", track_order=True) as f:
+            _fill_h5(f, log, created_utc)
+    except OSError:
+        if guard.error is None:
+            raise
+    if guard.error is not None:
+        raise outputs.OutputError(f"{outputs.shown(target)}: cannot write "
+                                  f"({guard.error.strerror or guard.error}); nothing written")
+
+
+def _fill_h5(f, log, created_utc):
+    f.attrs["fcls_format"] = FORMAT
+    f.attrs["fcls_format_version"] = FORMAT_VERSION
+    f.attrs["created_utc"] = created_utc or utc_now()
+    for key in ("source", "producer", "title", "compensator", "label", "config",
+                "parent", "training"):
+        if key in log.attrs:
+            f.attrs[key] = str(log.attrs[key])
+    f.attrs["sample_rate_hz"] = float(log.attrs["sample_rate_hz"])
+    sig = f.create_group("signals", track_order=True)
+    for name, data in log.signals.items():
+        _dataset(sig, name, data, log.units.get(name, SIGNAL_UNITS.get(name, "")))
+    comp = f.create_group("compensator", track_order=True)
+    for name, data in log.traces.items():
+        _dataset(comp, name, data, log.trace_units.get(name, ""))
+    if log.state:
+        st = comp.create_group("state", track_order=True)
+        for name, data in log.state.items():
+            arr = np.atleast_1d(np.asarray(data, dtype=np.float64))
+            st.create_dataset(name, data=arr, track_times=False)
+    if log.analysis:
+        an = f.create_group("analysis", track_order=True)
+        for name, data in log.analysis.items():
+            ds = an.create_dataset(name, data=np.asarray(data, dtype=np.float64),
                                    track_times=False)
-            ds.attrs["units"] = "s"
-            ev.create_dataset("reason", data=[e["reason"] for e in log.events],
-                              dtype=h5py.string_dtype(), track_times=False)
-        if log.runs is not None:
-            rg = f.create_group("runs", track_order=True)
-            rg.create_dataset("start", data=np.array([a for a, _ in log.runs], np.int64),
-                              track_times=False)
-            rg.create_dataset("stop", data=np.array([b for _, b in log.runs], np.int64),
-                              track_times=False)
-            if log.run_files is not None:
-                rg.attrs["files"] = json.dumps(log.run_files, sort_keys=True)
+            ds.attrs["units"] = log.analysis_units.get(name, "")
+    ev = f.create_group("events", track_order=True)
+    if log.events:
+        ds = ev.create_dataset("t", data=np.array([e["t"] for e in log.events]),
+                               track_times=False)
+        ds.attrs["units"] = "s"
+        ev.create_dataset("reason", data=[e["reason"] for e in log.events],
+                          dtype=h5py.string_dtype(), track_times=False)
+    if log.runs is not None:
+        rg = f.create_group("runs", track_order=True)
+        rg.create_dataset("start", data=np.array([a for a, _ in log.runs], np.int64),
+                          track_times=False)
+        rg.create_dataset("stop", data=np.array([b for _, b in log.runs], np.int64),
+                          track_times=False)
+        if log.run_files is not None:
+            rg.attrs["files"] = json.dumps(log.run_files, sort_keys=True)
 
 
 def _attr_str(f, key, path, required=True):

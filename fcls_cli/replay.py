@@ -16,17 +16,15 @@ reported "not run" (an error if it was asked for by name), never a silent zero.
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import json
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from fcls_cli import interrupt
+from fcls_cli import interrupt, outputs
 from fcls_cli import log as logmod
 from fcls_cli.compensators import COMPENSATORS
 from fcls_cli.config import (
@@ -477,14 +475,10 @@ def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
     if train_periods < 0:
         raise UsageError("--train-periods must be >= 0")
     out_dir = Path(out_dir)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise UsageError(f"{out_dir}: exists and is not a directory")
-    if not out_dir.parent.is_dir():
-        raise UsageError(f"{out_dir}: parent directory {out_dir.parent} does not exist")
+    outputs.check_output_dir(out_dir)
     targets = {v.label: out_dir / f"{v.label}.h5" for v in variants}
-    for t in targets.values():
-        if t.exists() and not force:
-            raise UsageError(f"{t}: exists; use --force to overwrite")
+    if out_dir.is_dir():
+        outputs.plan(targets.values(), [log_path, params_file, weights], force, [out_dir])
     if open_loop:
         log.require(["v_ref", "x_m", "v_m", "u"], "by --open-loop")
     base = base_config(log, params_file, sets, require_pi=not open_loop)
@@ -548,8 +542,12 @@ def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
         trained[v.label] = (state, training, curve)
     parent = json.dumps({"path": str(log_path), "sha256": sha}, sort_keys=True)
     created = not out_dir.exists()
-    out_dir.mkdir(exist_ok=True)
-    done, pending = {}, []
+    try:
+        out_dir.mkdir(exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"{out_dir}: cannot create the directory ({exc.strerror})") from None
+    done = {}
+    tx = outputs.Transaction(force)
     # learning compensators first, so that the rest record any whose replay output is 0
     order = [v for v in learning if v.label in trained] + [v for v in variants
                                                             if v not in learning]
@@ -567,22 +565,16 @@ def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
             if training:
                 result.attrs["training"] = json.dumps(training, sort_keys=True,
                                                       default=_json_safe)
-            tmp = target.with_name(f".{target.name}.{os.getpid()}.part")
-            pending.append(tmp)
-            result.to_hdf5(tmp)
-            done[v.label] = (tmp, ReplayOutcome(v.label, v.name, target, training,
-                                                result.events, median_bump(result.metrics())))
+            logmod.write_log_staged(tx, result, target)
+            done[v.label] = ReplayOutcome(v.label, v.name, target, training, result.events,
+                                          median_bump(result.metrics()))
             del result
         interrupt.check()
-        outcomes = ReplayOutcomes([done[v.label][1] for v in variants if v.label in done],
+        outcomes = ReplayOutcomes([done[v.label] for v in variants if v.label in done],
                                   not_run, notes, ref.period)
-        for tmp, outcome in done.values():
-            os.replace(tmp, outcome.path)  # all or nothing under the final names
-        pending = []
+        tx.commit()  # all or nothing under the final names
     finally:
-        for tmp in pending:
-            with contextlib.suppress(FileNotFoundError):
-                tmp.unlink()
+        tx.discard()
         if created and not any(out_dir.iterdir()):
             out_dir.rmdir()
     return outcomes

@@ -9,6 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from fcls_cli import log as logmod
+from fcls_cli import outputs
 from fcls_cli.config import ConfigBuilder
 from fcls_cli.loop import sample_times, simulate
 from fcls_cli.metrics import median_bump
@@ -36,9 +37,13 @@ def build_config(preset="fcls2001", reference=None, duration=None, sets=(), conf
     return b.build()
 
 
-def run_simulation(cfg, out, force=False, title="", progress=None):
-    """Simulate ``cfg`` and write the log to ``out`` atomically; return the result."""
-    logmod.check_output(out, force)
+def run_simulation(cfg, out, force=False, title="", progress=None, inputs=()):
+    """Simulate ``cfg`` and write the log to ``out`` atomically; return the result.
+
+    ``inputs``: the files the configuration came from (``--config``, ``--params``);
+    with ``reference.file`` they are never overwritten.
+    """
+    outputs.plan([out], [*inputs, cfg["reference"].get("file")], force)
     reference = None
     if cfg["reference"]["name"] == "log":
         from fcls_cli.errors import UsageError
@@ -53,7 +58,7 @@ def run_simulation(cfg, out, force=False, title="", progress=None):
             cfg["run"]["duration"] = n_log / cfg["run"]["sample_rate_hz"]  # ends with its log
         reference = REFERENCES["log"].build(cfg["reference"], sample_times(cfg), log.signals)
     result = simulate(cfg, reference=reference, progress=progress, title=title)
-    result.to_hdf5(Path(out))
+    logmod.write_logs({Path(out): result}, verify=False, force=force)
     return result
 
 

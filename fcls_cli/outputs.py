@@ -1,0 +1,574 @@
+"""The one output layer: every file the tool writes goes through here.
+
+Before any work: :func:`plan` resolves and checks the outputs of one command (each a
+regular file or absent, never a device node, directory or other special file, even
+with ``--force``; a dangling symlink counts as existing; never an input; never two
+outputs on one path; the directory exists and is writable; the temporary name fits
+the file system's name limit).
+
+Then a :class:`Transaction` writes each output to ``.NAME.PID.tmp`` beside it
+(flushed and fsynced), and :meth:`Transaction.commit` puts them under their final
+names all or nothing: without ``--force`` by a hard link that fails if the name
+exists (a concurrent writer loses cleanly), with ``--force`` by a rename. A full disk
+or an I/O error (also inside an HDF5 write) is one line, exit 1, with every target as
+it was and no temporary file left. Temporary files of dead processes (the same
+pattern, the PID not running) in an output directory are removed by the next run
+that writes there, which says so on stderr.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import contextvars
+import errno
+import os
+import re
+import stat
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from fcls_cli import interrupt
+from fcls_cli.errors import FclsError, UsageError
+
+TMP_RE = re.compile(r"^\.(?P<name>.+)\.(?P<pid>\d+)\.(?:tmp|part)$")
+_MAX_SHOWN = 200
+
+
+class OutputError(FclsError):
+    """Writing an output failed (full disk, I/O error): exit status 1."""
+
+    exit_code = 1
+
+
+def shown(value, limit=_MAX_SHOWN):
+    """``value`` as text for a message, cut to ``limit`` characters."""
+    text = os.fsdecode(value) if isinstance(value, bytes) else str(value)
+    text = text.encode("utf-8", "backslashreplace").decode("utf-8")
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
+
+
+def _name_max(directory):
+    try:
+        return os.pathconf(directory, "PC_NAME_MAX")
+    except (OSError, ValueError):
+        return 255
+
+
+def tmp_path(path):
+    """The temporary name beside ``path``: ``.NAME.PID.tmp``."""
+    path = Path(path)
+    return path.with_name(f".{path.name}.{os.getpid()}.tmp")
+
+
+def _parent(path):
+    return path.parent if str(path.parent) else Path(".")
+
+
+def _describe_mode(mode):
+    if stat.S_ISDIR(mode):
+        return "a directory"
+    if stat.S_ISCHR(mode):
+        return "a character device"
+    if stat.S_ISBLK(mode):
+        return "a block device"
+    if stat.S_ISFIFO(mode):
+        return "a named pipe"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return "not a regular file"
+
+
+def _os_reason(exc):
+    return exc.strerror or type(exc).__name__
+
+
+def _check_directory(parent, for_path):
+    try:
+        st = os.stat(parent)
+    except FileNotFoundError:
+        raise UsageError(f"{shown(for_path)}: output directory {shown(parent)} does not "
+                         "exist") from None
+    except OSError as exc:
+        raise UsageError(f"{shown(for_path)}: output directory {shown(parent)}: "
+                         f"{_os_reason(exc)}") from None
+    if not stat.S_ISDIR(st.st_mode):
+        raise UsageError(f"{shown(for_path)}: {shown(parent)} is not a directory")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise UsageError(f"{shown(for_path)}: output directory {shown(parent)} is not "
+                         "writable")
+
+
+def check_output(path, force):
+    """Check one output file before any work; return it as a Path.
+
+    Raises UsageError (exit 2, one line) for: a name ending in a separator, a missing
+    or unwritable directory, an existing special file (device, directory, pipe,
+    socket; even with ``force``), an existing name (a dangling symlink included)
+    without ``force``, a name too long for its temporary file.
+    """
+    text = os.fspath(path)
+    if not text:
+        raise UsageError("an output name is empty")
+    if text.endswith(("/", os.sep)) or Path(text).name in ("", ".", ".."):
+        raise UsageError(f"{shown(text)}: names a directory; give a file name")
+    path = Path(text)
+    parent = _parent(path)
+    try:
+        lst = os.lstat(path)
+    except FileNotFoundError:
+        lst = None
+    except OSError as exc:
+        raise UsageError(f"{shown(path)}: {_os_reason(exc)}") from None
+    if lst is not None:
+        if stat.S_ISLNK(lst.st_mode):
+            try:
+                target = os.stat(path)
+            except OSError:
+                target = None  # dangling: exists as a name
+            if target is not None and not stat.S_ISREG(target.st_mode):
+                raise UsageError(f"{shown(path)}: is {_describe_mode(target.st_mode)}, not a "
+                                 "regular file; not overwritten")
+        elif not stat.S_ISREG(lst.st_mode):
+            raise UsageError(f"{shown(path)}: is {_describe_mode(lst.st_mode)}, not a "
+                             "regular file; not overwritten")
+        if not force:
+            raise UsageError(f"{shown(path)}: exists; use --force to overwrite")
+    _check_directory(parent, path)
+    limit = _name_max(parent)
+    if len(os.fsencode(tmp_path(path).name)) > limit:
+        raise UsageError(f"{shown(path)}: the file name is too long (its temporary name "
+                         f".NAME.PID.tmp must fit the file system's {limit} bytes)")
+    return path
+
+
+def check_output_dir(path, may_create=True):
+    """Check a directory that outputs go into (existing, or absent with a writable parent)."""
+    text = os.fspath(path)
+    path = Path(text)
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        st = None
+    except OSError as exc:
+        raise UsageError(f"{shown(path)}: {_os_reason(exc)}") from None
+    if st is None:
+        if os.path.lexists(path):
+            raise UsageError(f"{shown(path)}: is a dangling symlink, not a directory")
+        if not may_create:
+            raise UsageError(f"{shown(path)}: no such directory")
+        _check_directory(_parent(Path(text.rstrip("/") or "/")), path)
+        return path
+    if not stat.S_ISDIR(st.st_mode):
+        raise UsageError(f"{shown(path)}: exists and is not a directory")
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise UsageError(f"{shown(path)}: directory is not writable")
+    return path
+
+
+def _key(path):
+    return os.path.normcase(os.path.realpath(path))
+
+
+def _same(a, b):
+    if _key(a) == _key(b):
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def expand_inputs(inputs, pattern="*.h5"):
+    """Input paths, a directory standing for its ``pattern`` files."""
+    out = []
+    for p in inputs:
+        if p is None or p == "":
+            continue
+        p = Path(p)
+        if p.is_dir():
+            with contextlib.suppress(OSError):
+                out.extend(sorted(p.glob(pattern)))
+        else:
+            out.append(p)
+    return out
+
+
+@dataclass
+class Plan:
+    """The checked outputs of one command (see :func:`plan`)."""
+
+    targets: list
+    force: bool
+    removed: list = field(default_factory=list)
+
+
+def plan(outputs, inputs=(), force=False, dirs=(), may_create_dirs=True):
+    """Check every output of one command before any work; return a :class:`Plan`.
+
+    Parameters
+    ----------
+    outputs : iterable of path-like or None
+        The output files (``None`` entries are ignored).
+    inputs : iterable of path-like or None
+        Every file the command reads (a directory: its ``*.h5``); no output may be one.
+    force : bool
+        ``--force``: existing regular files may be replaced.
+    dirs : iterable of path-like or None
+        Directories outputs go into (checked, and also compared with the inputs).
+    """
+    targets = []
+    for d in dirs:
+        if d is not None:
+            check_output_dir(d, may_create_dirs)
+    for out in outputs:
+        if out is None or out == "":
+            continue
+        path = check_output(out, force)
+        for prev in targets:
+            if _same(prev, path):
+                raise UsageError(f"{shown(path)}: given as two outputs of one command "
+                                 f"({shown(prev)})")
+        targets.append(path)
+    ins = expand_inputs(inputs)
+    for path in targets:
+        for src in ins:
+            if os.path.lexists(path) and _same(src, path) or _key(src) == _key(path):
+                raise UsageError(f"{shown(path)}: is also an input; not overwritten")
+    result = Plan(targets, bool(force))
+    seen = set()
+    for path in targets:
+        parent = _key(_parent(path))
+        if parent not in seen:
+            seen.add(parent)
+            result.removed += remove_stale(_parent(path))
+    for d in dirs:
+        if d is not None and Path(d).is_dir() and _key(d) not in seen:
+            seen.add(_key(d))
+            result.removed += remove_stale(Path(d))
+    session = _SESSION.get()
+    if session is not None:
+        session.removed += result.removed
+    return result
+
+
+def _pid_alive(pid):
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, ValueError):
+        return True
+    except OSError:
+        return True
+    return True
+
+
+def remove_stale(directory):
+    """Remove ``.NAME.PID.tmp`` / ``.part`` files of dead processes in ``directory``.
+
+    Only regular files of this user are touched. Returns the paths removed.
+    """
+    removed = []
+    try:
+        entries = list(os.scandir(directory))
+    except OSError:
+        return removed
+    for entry in entries:
+        m = TMP_RE.match(entry.name)
+        if not m:
+            continue
+        try:
+            st = entry.stat(follow_symlinks=False)
+        except OSError:
+            continue
+        if not stat.S_ISREG(st.st_mode) or st.st_uid != os.geteuid():
+            continue
+        pid = int(m.group("pid"))
+        if pid <= 0 or _pid_alive(pid):
+            continue
+        with contextlib.suppress(OSError):
+            os.unlink(entry.path)
+            removed.append(Path(entry.path))
+    return removed
+
+
+class Session:
+    """What one command's outputs did that the user should hear (stale files removed)."""
+
+    def __init__(self, note=None):
+        self.note = note
+        self.removed = []
+
+    def messages(self):
+        """One line per stale temporary file removed."""
+        return [f"removed the stale temporary file {shown(p)} (its process has ended)"
+                for p in self.removed]
+
+
+_SESSION: contextvars.ContextVar[Session | None] = contextvars.ContextVar(
+    "fcls_output_session", default=None)
+_FORCE: contextvars.ContextVar[bool | None] = contextvars.ContextVar(
+    "fcls_output_force", default=None)
+
+
+@contextlib.contextmanager
+def session(force=None, note=None):
+    """One command's output session: ``force`` as given on its command line.
+
+    Within it every commit is exclusive (a hard link) unless ``force``; on success the
+    removed stale files are reported through ``note``.
+    """
+    s = Session(note)
+    token = _SESSION.set(s)
+    ftoken = _FORCE.set(force)
+    try:
+        yield s
+    finally:
+        _SESSION.reset(token)
+        _FORCE.reset(ftoken)
+    if note is not None:
+        for line in s.messages():
+            note(line)
+
+
+class _GuardedFile:
+    """A binary file for h5py that never lets an OSError into HDF5.
+
+    The first failing write (full disk, I/O error) is remembered; from then on writes
+    are accepted and dropped, so the HDF5 library finishes and closes normally (an
+    exception inside its callbacks ends in "Exception ignored" reports and can crash
+    it). :meth:`raise_if_failed` raises the remembered error afterwards.
+    """
+
+    def __init__(self, fh):
+        self._fh = fh
+        self.error = None
+        self._pos = 0
+        self._size = 0
+
+    def write(self, data):
+        n = len(memoryview(data).cast("B"))
+        if self.error is None:
+            try:
+                self._fh.seek(self._pos)
+                self._fh.write(data)
+            except OSError as exc:
+                self.error = exc
+        self._pos += n
+        self._size = max(self._size, self._pos)
+        return n
+
+    def read(self, n=-1):
+        if self.error is not None:
+            size = max(0, (self._size - self._pos) if n < 0 else min(n, self._size - self._pos))
+            self._pos += size
+            return b"\0" * size
+        try:
+            self._fh.seek(self._pos)
+            data = self._fh.read(n)
+        except OSError as exc:
+            self.error = exc
+            return b""
+        self._pos += len(data)
+        return data
+
+    def readinto(self, buf):
+        data = self.read(len(memoryview(buf).cast("B")))
+        memoryview(buf).cast("B")[:len(data)] = data
+        return len(data)
+
+    def seek(self, offset, whence=0):
+        if whence == 0:
+            self._pos = offset
+        elif whence == 1:
+            self._pos += offset
+        else:
+            self._pos = self._size + offset
+        return self._pos
+
+    def tell(self):
+        return self._pos
+
+    def truncate(self, size=None):
+        size = self._pos if size is None else size
+        if self.error is None:
+            try:
+                self._fh.truncate(size)
+            except OSError as exc:
+                self.error = exc
+        self._size = size
+        return size
+
+    def flush(self):
+        if self.error is None:
+            try:
+                self._fh.flush()
+            except OSError as exc:
+                self.error = exc
+
+    def seekable(self):
+        return True
+
+    def readable(self):
+        return True
+
+    def writable(self):
+        return True
+
+    @property
+    def closed(self):
+        return self._fh.closed
+
+
+def _fsync_dir(directory):
+    with contextlib.suppress(OSError):
+        fd = os.open(directory, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def _commit_one(tmp, path, exclusive):
+    """Put ``tmp`` under ``path``; return True if ``path`` is a new name we made."""
+    if exclusive:
+        try:
+            os.link(tmp, path)
+        except FileExistsError:
+            raise UsageError(f"{shown(path)}: was created meanwhile (by another process?); "
+                             "not overwritten (use --force to overwrite)") from None
+        except OSError as exc:
+            if exc.errno not in (errno.EPERM, errno.EOPNOTSUPP, errno.EMLINK, errno.EXDEV,
+                                 errno.ENOSYS, errno.EACCES):
+                raise
+            # no hard links here: an exclusive placeholder, then the rename over it
+            try:
+                fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+            except FileExistsError:
+                raise UsageError(f"{shown(path)}: was created meanwhile (by another "
+                                 "process?); not overwritten (use --force to overwrite)"
+                                 ) from None
+            os.close(fd)
+            os.replace(tmp, path)
+            return True
+        os.unlink(tmp)
+        return True
+    with contextlib.suppress(FileNotFoundError):
+        st = os.lstat(path)
+        if not (stat.S_ISREG(st.st_mode) or stat.S_ISLNK(st.st_mode)):
+            raise UsageError(f"{shown(path)}: is {_describe_mode(st.st_mode)}, not a regular "
+                             "file; not overwritten")
+    os.replace(tmp, path)
+    return False
+
+
+class Transaction:
+    """Stage outputs in temporary files, then commit them all or nothing.
+
+    Use as a context manager: on leaving without :meth:`commit` (an exception, an
+    interruption) every temporary file is removed and no target is touched.
+
+    Parameters
+    ----------
+    force : bool or None
+        ``--force``. ``None``: the enclosing :func:`session`'s; outside one, a target
+        that exists at commit time is replaced and an absent one created exclusively.
+    """
+
+    def __init__(self, force=None):
+        self.force = _FORCE.get() if force is None else force
+        self.staged = []  # (tmp, target)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.discard()
+        return False
+
+    def discard(self):
+        """Remove every staged temporary file."""
+        while self.staged:
+            tmp, _ = self.staged.pop()
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+
+    def stage(self, path, write):
+        """Write one output: ``write(fileobj)`` fills a binary file; return the temp path.
+
+        ``write`` may be handed a guarded file (see :func:`guarded`); a full disk or an
+        I/O error raises :class:`OutputError` naming ``path``.
+        """
+        path = Path(path)
+        tmp = tmp_path(path)
+        try:
+            try:
+                fd = os.open(tmp, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o666)
+            except FileExistsError:  # left by an earlier process of the same PID
+                os.unlink(tmp)
+                fd = os.open(tmp, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o666)
+        except OSError as exc:
+            raise OutputError(f"{shown(path)}: cannot write ({_os_reason(exc)})") from None
+        self.staged.append((tmp, path))
+        try:
+            with os.fdopen(fd, "w+b") as fh:
+                write(fh)
+                fh.flush()
+                os.fsync(fh.fileno())
+        except OSError as exc:
+            raise OutputError(f"{shown(path)}: cannot write ({_os_reason(exc)}); "
+                              "nothing written") from None
+        return tmp
+
+    def stage_bytes(self, path, data):
+        """Stage ``data`` (bytes or text, UTF-8) for ``path``."""
+        if isinstance(data, str):
+            data = data.encode("utf-8")
+
+        def write(fh):
+            view = memoryview(data)
+            for i in range(0, len(view), 1 << 20):
+                fh.write(view[i:i + (1 << 20)])
+
+        return self.stage(path, write)
+
+    def commit(self):
+        """Put every staged file under its final name (all or nothing)."""
+        interrupt.check()
+        created = []
+        current = None
+        try:
+            for tmp, path in self.staged:
+                current = path
+                if self.force is None:
+                    exclusive = not os.path.lexists(path)
+                else:
+                    exclusive = not self.force
+                if _commit_one(tmp, path, exclusive):
+                    created.append(path)
+        except BaseException as exc:
+            for path in created:  # undo: the names this commit made are removed again
+                with contextlib.suppress(OSError):
+                    os.unlink(path)
+            if isinstance(exc, OSError):
+                raise OutputError(f"{shown(current)}: cannot write "
+                                  f"({_os_reason(exc)}); nothing written") from None
+            raise
+        for parent in {_parent(p) for _, p in self.staged}:
+            _fsync_dir(parent)
+        self.staged = []
+
+
+def guarded(fh):
+    """A :class:`_GuardedFile` over ``fh`` (for h5py)."""
+    return _GuardedFile(fh)
+
+
+def write_files(files, force=None):
+    """Write ``{path: text or bytes}`` all or nothing (see :class:`Transaction`)."""
+    with Transaction(force) as tx:
+        for path, content in files.items():
+            tx.stage_bytes(path, content)
+        tx.commit()
