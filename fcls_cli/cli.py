@@ -16,7 +16,7 @@ import warnings
 
 import click
 
-from fcls_cli import __version__, outputs
+from fcls_cli import __version__, outputs, validate
 from fcls_cli.errors import FclsError
 from fcls_cli.outputs import shown
 
@@ -289,6 +289,7 @@ def compensate(v, log, out_dir, specs, params_file, sets, train_periods, weights
     """
     from fcls_cli import replay
 
+    validate.compensate_options(train_periods, period, run)
     variants = [replay.parse_variant(s) for s in specs] or None
     periods = replay.DEFAULT_TRAIN_PERIODS if train_periods is None else train_periods
     with _outputs(v, force):
@@ -353,12 +354,10 @@ def report(v, logs, out, json_path, csv_path, baseline, title, thesis, pre, post
     LOGS are log files or directories (every *.h5 in them). Logs are grouped by
     scenario (reference, plant, PI settings); different scenarios are never compared.
     """
-    from fcls_cli.errors import UsageError
     from fcls_cli.metrics import MetricOptions
     from fcls_cli.report import make_report
 
-    if pre < 0 or post <= 0 or stuck_threshold < 0 or not 0.0 <= warmup < 1.0:
-        raise UsageError("--pre >= 0, --post > 0, --stuck-threshold >= 0, 0 <= --warmup < 1")
+    validate.report_options(pre, post, stuck_threshold, warmup)
     options = MetricOptions(pre=pre, post=post, stuck_threshold=stuck_threshold, warmup=warmup)
     command = " ".join(["fcls", *sys.argv[1:]]) if sys.argv else "fcls report"
     with _outputs(v, force):
@@ -415,6 +414,7 @@ def identify(v, logs, out, report_path, experiments, assumptions, v_min, forgett
     from fcls_cli.identify import run as idrun
 
     command = " ".join(["fcls", *sys.argv[1:]]) if sys.argv else "fcls identify"
+    validate.identify_options(v_min, forgetting, zeta, assumptions)
     with _outputs(v, force):
         outputs.plan([out, report_path], logs, force)
         result = idrun.run_identify(logs, out, report_path, list(experiments) or None,

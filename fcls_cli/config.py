@@ -19,7 +19,7 @@ from fcls_cli.compensators import COMPENSATORS
 from fcls_cli.errors import UsageError
 from fcls_cli.log import decode_config, encode_config
 from fcls_cli.references import REFERENCES
-from fcls_cli.schema import Param, apply_values, by_name, defaults, unknown_key_error
+from fcls_cli.schema import Param, apply_values, by_name, defaults, shown, unknown_key_error
 
 INF = math.inf
 
@@ -104,9 +104,9 @@ DISTURBANCES = (
 SAFEGUARD = (
     Param("enabled", bool, True, "", "stop the run when a limit is left"),
     Param("x_limit", float, INF, "rad", "position limit (inf = off in simulation)", low=0.0,
-          strict_low=True),
-    Param("v_limit", float, 60.0, "rad/s", "velocity limit (the rig's 60)", low=0.0,
-          strict_low=True),
+          strict_low=True, finite=False),
+    Param("v_limit", float, 60.0, "rad/s", "velocity limit (the rig's 60; inf = off)", low=0.0,
+          strict_low=True, finite=False),
 )
 
 SECTIONS: dict[str, tuple[Param, ...]] = {
@@ -210,12 +210,14 @@ class ConfigBuilder:
 
     def seed(self, value):
         """Set the random seed (an integer >= 0)."""
+        if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
+            raise UsageError(f"seed {shown(value)} is not an integer")
         try:
             seed = int(value)
-        except (TypeError, ValueError):
-            raise UsageError(f"seed {value!r} is not an integer") from None
-        if seed < 0:
-            raise UsageError(f"seed must be >= 0, got {seed}")
+        except (TypeError, ValueError, OverflowError):
+            raise UsageError(f"seed {shown(value)} is not an integer") from None
+        if not 0 <= seed < 2**63:
+            raise UsageError(f"seed must be an integer in [0, 2**63), got {shown(seed)}")
         self.cfg["seed"] = seed
 
     def load_toml(self, path):
@@ -279,8 +281,11 @@ class ConfigBuilder:
 def build_section_named(section, values, default_name, registry, params_of):
     """Validate a section whose keys depend on its ``name`` (reference, compensator)."""
     name = values.get("name", default_name)
+    if not isinstance(name, str):
+        raise UsageError(f"{section}.name must be text, got {shown(name)}; valid: "
+                         f"{', '.join(registry)}")
     if name not in registry:
-        raise UsageError(f"unknown {section} {name!r}; valid: {', '.join(registry)}")
+        raise UsageError(f"unknown {section} {shown(name)}; valid: {', '.join(registry)}")
     item = registry[name]
     params = params_of(item)
     out = {"name": name, **defaults(params)}
@@ -330,8 +335,14 @@ def read_toml(path):
         raise UsageError(f"{path}: no such file") from None
     except OSError as exc:
         raise UsageError(f"{path}: cannot read ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise UsageError(f"{path}: not UTF-8 text (byte {exc.start}); expected a TOML "
+                         "file") from None
+    except RecursionError:
+        raise UsageError(f"{path}: nested too deeply to read as TOML") from None
     except tomllib.TOMLDecodeError as exc:
-        raise UsageError(f"{path}: not valid TOML ({exc})") from None
+        first = str(exc).splitlines()[0] if str(exc) else "syntax error"
+        raise UsageError(f"{path}: not valid TOML ({shown(first)})") from None
 
 
 def to_json(cfg):

@@ -176,6 +176,8 @@ def _read_mapping_doc(path):
                          "file") from None
     try:
         return tomllib.loads(text)
+    except RecursionError:
+        raise UsageError(f"{path}: nested too deeply to read as TOML") from None
     except tomllib.TOMLDecodeError as exc:
         first = str(exc).splitlines()[0] if str(exc) else "syntax error"
         raise UsageError(f"{path}: not valid TOML ({first})") from None

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fcls_cli import interrupt, outputs
+from fcls_cli import interrupt, outputs, validate
 from fcls_cli import log as logmod
 from fcls_cli.compensators import COMPENSATORS
 from fcls_cli.config import (
@@ -47,7 +47,7 @@ from fcls_cli.references import (
     detect_period,
     integrate,
 )
-from fcls_cli.schema import apply_values
+from fcls_cli.schema import apply_values, shown
 
 DEFAULT_TRAIN_PERIODS = 150
 # controller keys a rig log (or --set) must state: they define the loop being replayed
@@ -81,9 +81,11 @@ def parse_variant(spec):
     head, _, opts = text.partition(":")
     if "=" in head:
         label, head = head.split("=", 1)
+        if not label.strip():
+            raise UsageError(f"--compensator {shown(spec)}: empty label before '='")
     name = head.strip()
     if name not in COMPENSATORS:
-        raise UsageError(f"unknown compensator {name!r}; valid: {', '.join(COMPENSATORS)}")
+        raise UsageError(f"unknown compensator {shown(name)}; valid: {', '.join(COMPENSATORS)}")
     overrides = {}
     if opts:
         for item in opts.split(","):
@@ -93,7 +95,7 @@ def parse_variant(spec):
             overrides[k.strip()] = v.strip()
     label = (label or name).strip()
     if not label or any(c in label for c in "/\\\0") or label.startswith("."):
-        raise UsageError(f"--compensator {spec!r}: invalid label {label!r}")
+        raise UsageError(f"--compensator {shown(spec)}: invalid label {shown(label)}")
     return Variant(label, name, overrides)
 
 
@@ -499,6 +501,9 @@ def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
     base["replay"]["not_run"] = not_run
     notes = assumed_notes(base, log_path)
     learning = [v for v in variants if COMPENSATORS[v.name].family == "learning"]
+    n_train = (train_periods * ref_period * float(log.attrs["sample_rate_hz"])
+               if learning and ref_period and train_periods > 0 and not open_loop else 0)
+    validate.compensate_estimate(log.n, n_train)
     if learning:
         notes.append(f"reference period {ref_period:.6g} s ({period_from})" if ref_period
                      else f"no reference period: {no_period}")

@@ -9,7 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from fcls_cli import log as logmod
-from fcls_cli import outputs
+from fcls_cli import outputs, validate
 from fcls_cli.config import ConfigBuilder
 from fcls_cli.loop import sample_times, simulate
 from fcls_cli.metrics import median_bump
@@ -34,7 +34,9 @@ def build_config(preset="fcls2001", reference=None, duration=None, sets=(), conf
         b.seed(seed)
     if compensator:
         b.compensator(compensator)
-    return b.build()
+    cfg = b.build()
+    validate.simulation_estimate(cfg)
+    return cfg
 
 
 def run_simulation(cfg, out, force=False, title="", progress=None, inputs=()):

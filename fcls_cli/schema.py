@@ -43,6 +43,8 @@ class Param:
         Allowed values for strings.
     optional : bool
         ``None`` (written ``none`` on the command line) is allowed.
+    finite : bool
+        Numbers must be finite (the default); False lets ``inf`` mean "off".
     """
 
     name: str
@@ -55,6 +57,7 @@ class Param:
     strict_low: bool = False
     choices: tuple[str, ...] | None = None
     optional: bool = False
+    finite: bool = True
 
     def parse(self, raw, where):
         """Convert ``raw`` (a string from ``--set`` or a TOML value) and check it."""
@@ -75,7 +78,7 @@ class Param:
                     value = float(text)
             except ValueError:
                 raise UsageError(
-                    f"{where}: {raw!r} is not a valid {self.kind.__name__}"
+                    f"{where}: {shown(raw)} is not a valid {self.kind.__name__}"
                 ) from None
         elif value is None:
             if not self.optional:
@@ -91,7 +94,7 @@ class Param:
             elif self.kind is int and isinstance(value, float) and value.is_integer():
                 value = int(value)
             elif not isinstance(value, self.kind):
-                raise UsageError(f"{where}: {raw!r} is not a valid {self.kind.__name__}")
+                raise UsageError(f"{where}: {shown(raw)} is not a valid {self.kind.__name__}")
         return self.check(value, where)
 
     def check(self, value, where):
@@ -103,6 +106,8 @@ class Param:
         if self.kind in (float, int):
             if isinstance(value, float) and math.isnan(value):
                 raise UsageError(f"{where}: NaN is not allowed")
+            if isinstance(value, float) and self.finite and math.isinf(value):
+                raise UsageError(f"{where}: must be a finite number, got {value!r}")
             if self.low is not None:
                 if self.strict_low and not value > self.low:
                     raise UsageError(f"{where}: must be > {self.low:g}, got {value:g}")
@@ -111,8 +116,14 @@ class Param:
             if self.high is not None and value > self.high:
                 raise UsageError(f"{where}: must be <= {self.high:g}, got {value:g}")
         if self.choices is not None and value not in self.choices:
-            raise UsageError(f"{where}: {value!r} is not one of {', '.join(self.choices)}")
+            raise UsageError(f"{where}: {shown(value)} is not one of {', '.join(self.choices)}")
         return value
+
+
+def shown(value, limit=200):
+    """``repr(value)`` for a message, cut to ``limit`` characters."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
 
 
 def by_name(params):

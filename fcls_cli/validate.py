@@ -1,0 +1,159 @@
+"""The one validation layer for values that do not come through a :class:`~fcls_cli.schema.Param`.
+
+Command-line numbers (``--v-min``, ``--zeta``, ``--pre``, ``--period``, ``--assume``,
+...) and the size of the work a command is asked for are checked here, before any
+work starts: finite, in range, of the right type, the option or key named in the
+message (exit 2).
+
+Memory: a command's peak memory is estimated up front from the samples it will hold
+(:func:`simulation_estimate`, :func:`compensate_estimate`) and refused with exit 2
+and the estimate above the limit: ``FCLS_MEMORY_LIMIT`` (bytes, or with a K, M, G
+suffix; default 8G, below the memory of the machines the tool is used on and far
+above any run of the thesis: a 20-s run needs about 5 MB).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+
+from fcls_cli.errors import UsageError
+
+MEMORY_ENV = "FCLS_MEMORY_LIMIT"
+DEFAULT_MEMORY_LIMIT = 8 << 30
+# Bytes a simulation holds per sample: 11 logged signals, the compensator traces and
+# the work arrays of the loop, measured (0.8 GB per simulated hour at 1 kHz) and rounded up.
+BYTES_PER_SAMPLE = 256
+MIN_SAMPLES = 2
+_SUFFIX = {"": 1, "K": 1 << 10, "M": 1 << 20, "G": 1 << 30, "T": 1 << 40}
+
+
+def number(name, value, low=None, high=None, strict_low=False, strict_high=False,
+           integer=False):
+    """Check one numeric value named ``name``; return it (float, or int with ``integer``)."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise UsageError(f"{name}: must be a number, got {_show(value)}")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise UsageError(f"{name}: must be a finite number, got {value!r}")
+    if integer and isinstance(value, float):
+        if not value.is_integer():
+            raise UsageError(f"{name}: must be an integer, got {value!r}")
+        value = int(value)
+    if low is not None and (value <= low if strict_low else value < low):
+        raise UsageError(f"{name}: must be {'>' if strict_low else '>='} {low:g}, "
+                         f"got {value:g}")
+    if high is not None and (value >= high if strict_high else value > high):
+        raise UsageError(f"{name}: must be {'<' if strict_high else '<='} {high:g}, "
+                         f"got {value:g}")
+    return value
+
+
+def optional_number(name, value, **bounds):
+    """:func:`number` unless ``value`` is None."""
+    return None if value is None else number(name, value, **bounds)
+
+
+def _show(value, limit=200):
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
+
+
+def assumptions(items):
+    """``--assume KEY=VALUE`` strings: a key, and a finite number > 0; return them."""
+    seen = set()
+    for item in items:
+        key, eq, value = item.partition("=")
+        key = key.strip()
+        if not eq or not key:
+            raise UsageError(f"--assume {_show(item)}: expected KEY=VALUE")
+        if key in seen:
+            raise UsageError(f"--assume {key}: given twice")
+        seen.add(key)
+        try:
+            x = float(value)
+        except ValueError:
+            raise UsageError(f"--assume {key}: {_show(value.strip())} is not a number") from None
+        number(f"--assume {key}", x, low=0.0, strict_low=True)
+    return list(items)
+
+
+def memory_limit():
+    """The memory limit in bytes (``FCLS_MEMORY_LIMIT``, default 8 GiB)."""
+    text = os.environ.get(MEMORY_ENV, "").strip()
+    if not text:
+        return DEFAULT_MEMORY_LIMIT
+    m = re.fullmatch(r"(\d+(?:\.\d+)?)\s*([KMGT]?)i?B?", text, re.IGNORECASE)
+    if not m:
+        raise UsageError(f"{MEMORY_ENV}={_show(text)}: expected bytes, or a number with "
+                         "K, M, G or T")
+    return int(float(m.group(1)) * _SUFFIX[m.group(2).upper()])
+
+
+def _size(nbytes):
+    for unit, scale in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6)):
+        if nbytes >= scale:
+            return f"{nbytes / scale:.3g} {unit}"
+    return f"{nbytes / 1e3:.3g} kB"
+
+
+def check_memory(nbytes, what):
+    """Refuse (exit 2, with the estimate) work estimated above :func:`memory_limit`."""
+    limit = memory_limit()
+    if not nbytes <= limit:
+        shown = _size(nbytes) if math.isfinite(nbytes) else "unbounded"
+        raise UsageError(f"{what} would need about {shown} of memory, above the limit of "
+                         f"{_size(limit)} ({MEMORY_ENV} sets it)")
+
+
+def run_samples(duration, rate, what="the run"):
+    """Samples of a run of ``duration`` s at ``rate`` Hz (checked: at least 2, finite)."""
+    n = duration * rate
+    if not math.isfinite(n):
+        raise UsageError(f"{what}: run.duration x run.sample_rate_hz is not finite")
+    if round(n) < MIN_SAMPLES:
+        raise UsageError(f"{what}: run.duration = {duration:g} s at {rate:g} Hz is "
+                         f"{round(n)} sample(s); need at least {MIN_SAMPLES}")
+    return int(round(n))
+
+
+def simulation_estimate(cfg):
+    """``(samples, bytes)`` a simulation of ``cfg`` will hold; checked against the limit."""
+    run = cfg["run"]
+    n = run_samples(run["duration"], run["sample_rate_hz"])
+    nbytes = float(n) * BYTES_PER_SAMPLE
+    count = f"{n:,}" if n < 10**15 else f"{float(n):.3g}"
+    check_memory(nbytes, f"a run of {count} samples ({run['duration']:g} s at "
+                         f"{run['sample_rate_hz']:g} Hz)")
+    return n, nbytes
+
+
+def compensate_estimate(n_log, train_samples):
+    """Bytes ``compensate`` will hold: the log, one replay at a time, the training run."""
+    nbytes = float(n_log) * BYTES_PER_SAMPLE * 2 + float(train_samples) * BYTES_PER_SAMPLE
+    check_memory(nbytes, f"compensate over {n_log:,} logged samples"
+                 + (f" with {train_samples:,.0f} training samples" if train_samples else ""))
+    return nbytes
+
+
+def identify_options(v_min, forgetting, zeta, assumed):
+    """The numeric options of ``identify``."""
+    number("--v-min", v_min, low=0.0, strict_low=True)
+    number("--forgetting", forgetting, low=0.0, high=1.0, strict_low=True)
+    number("--zeta", zeta, low=0.0, strict_low=True)
+    assumptions(assumed)
+
+
+def report_options(pre, post, stuck_threshold, warmup):
+    """The numeric options of ``report``."""
+    number("--pre", pre, low=0.0)
+    number("--post", post, low=0.0, strict_low=True)
+    number("--stuck-threshold", stuck_threshold, low=0.0)
+    number("--warmup", warmup, low=0.0, high=1.0, strict_high=True)
+
+
+def compensate_options(train_periods, period, run):
+    """The numeric options of ``compensate``."""
+    optional_number("--train-periods", train_periods, low=0, integer=True)
+    optional_number("--period", period, low=0.0, strict_low=True)
+    optional_number("--run", run, low=1, integer=True)
