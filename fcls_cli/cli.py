@@ -36,7 +36,7 @@ class CommandError(click.ClickException):
         self.exit_code = exit_code
 
     def show(self, file=None):
-        click.echo(f"fcls: error: {self.format_message()}", err=True)
+        _echo(f"fcls: error: {self.format_message()}", err=True)
 
 
 class FclsGroup(click.Group):
@@ -83,6 +83,12 @@ class FclsGroup(click.Group):
                                "(rerun with -vv for the traceback)", 1) from None
 
 
+def _echo(message, err=False):
+    """``click.echo`` of text that may hold undecodable file names (shown as U+FFFD)."""
+    text = str(message).encode("utf-8", "surrogateescape").decode("utf-8", "replace")
+    click.echo(text, err=err)
+
+
 def _silence_stdout():
     """Point stdout at /dev/null, so that the flush at exit cannot fail again."""
     try:
@@ -102,13 +108,13 @@ def _show_library_warnings(ctx, caught):
         text = f"{w.category.__name__}: {str(w.message).splitlines()[0] if str(w.message) else ''}"
         if text not in seen:
             seen.add(text)
-            click.echo(f"warning: a library reported {shown(text)}", err=True)
+            _echo(f"warning: a library reported {shown(text)}", err=True)
 
 
 @contextlib.contextmanager
 def _outputs(v, force):
     """The output session of one writing command (stale temporary files reported)."""
-    note = (lambda m: click.echo(f"note: {m}", err=True)) if v.level >= 0 else None
+    note = (lambda m: _echo(f"note: {m}", err=True)) if v.level >= 0 else None
     with outputs.session(force, note):
         yield
 
@@ -121,23 +127,23 @@ class Verbosity:
 
     def info(self, message):
         if self.level >= 1:
-            click.echo(message, err=True)
+            _echo(message, err=True)
 
     def result(self, message):
         if self.level >= 0:
-            click.echo(message)
+            _echo(message)
 
     def note(self, message):
         if self.level >= 0:
-            click.echo(message, err=True)
+            _echo(message, err=True)
 
     def warn(self, message):
         if self.level >= 0:
-            click.echo(f"warning: {message}", err=True)
+            _echo(f"warning: {message}", err=True)
 
     def debug(self, message):
         if self.level >= 2:
-            click.echo(message, err=True)
+            _echo(message, err=True)
 
 
 @click.group(cls=FclsGroup, context_settings={"help_option_names": ["-h", "--help"]})
@@ -297,7 +303,7 @@ def compensate(v, log, out_dir, specs, params_file, sets, train_periods, weights
                                      weights, open_loop, force, period=period, run=run)
     if v.level >= 0:
         for note in getattr(outcomes, "notes", []):
-            click.echo(f"note: {note}", err=True)
+            _echo(f"note: {note}", err=True)
     base = next((o.median_bump for o in outcomes if o.label == "none"), None)
     for o in outcomes:
         line = f"{o.label:<16} {o.path}"
@@ -508,31 +514,31 @@ def info(v, log, as_json):
 
     s = logmod.summary(logmod.read_log(log))
     if as_json:
-        click.echo(json.dumps(s, indent=2, sort_keys=True, default=str))
+        _echo(json.dumps(s, indent=2, sort_keys=True, default=str))
         return
-    click.echo(f"file:         {s['file']}")
-    click.echo(f"source:       {s['source']}")
+    _echo(f"file:         {s['file']}")
+    _echo(f"source:       {s['source']}")
     if s["title"]:
-        click.echo(f"title:        {s['title']}")
-    click.echo(f"producer:     {s['producer']}  created {s['created_utc']}")
-    click.echo(f"compensator:  {s['compensator']}")
-    click.echo(f"samples:      {s['samples']} at {s['sample_rate_hz']:g} Hz "
+        _echo(f"title:        {s['title']}")
+    _echo(f"producer:     {s['producer']}  created {s['created_utc']}")
+    _echo(f"compensator:  {s['compensator']}")
+    _echo(f"samples:      {s['samples']} at {s['sample_rate_hz']:g} Hz "
                f"({s['duration_s']:.3f} s)")
-    click.echo(f"runs:         {s['runs']}")
+    _echo(f"runs:         {s['runs']}")
     if s["runs"] > 1:
         for r in s["run_table"]:
             src = f"  {r['file']} (t0 = {r['t0']:g} s)" if "file" in r else ""
-            click.echo(f"  run {r['run']:<3} samples {r['start']}:{r['stop']}{src}")
+            _echo(f"  run {r['run']:<3} samples {r['start']}:{r['stop']}{src}")
     if s["parent"]:
-        click.echo(f"parent:       {s['parent']}")
-    click.echo("signals:")
+        _echo(f"parent:       {s['parent']}")
+    _echo("signals:")
     for row in s["signals"]:
-        click.echo(f"  {row['name']:<24} {row['units']:<8} "
+        _echo(f"  {row['name']:<24} {row['units']:<8} "
                    f"[{row['min']:.6g}, {row['max']:.6g}]")
     for ev in s["events"]:
-        click.echo(f"event:        t = {ev['t']:.4f} s: {ev['reason']}")
-    click.echo("config:")
-    click.echo(json.dumps(s["config"], indent=2, sort_keys=True))
+        _echo(f"event:        t = {ev['t']:.4f} s: {ev['reason']}")
+    _echo("config:")
+    _echo(json.dumps(s["config"], indent=2, sort_keys=True))
 
 
 @main.command()
@@ -545,5 +551,5 @@ def keys():
     """
     from fcls_cli.config import PRESETS, describe_keys
 
-    click.echo(describe_keys())
-    click.echo("presets: " + ", ".join(f"{k} ({p['doc']})" for k, p in PRESETS.items()))
+    _echo(describe_keys())
+    _echo("presets: " + ", ".join(f"{k} ({p['doc']})" for k, p in PRESETS.items()))

@@ -230,7 +230,12 @@ class ConfigBuilder:
         plant = doc.get("plant")
         if not isinstance(plant, dict):
             raise UsageError(f"{path}: no [plant] table")
-        values = {k: v for k, v in plant.items() if isinstance(v, int | float)}
+        values = {k: v for k, v in plant.items()
+                  if isinstance(v, int | float) and not isinstance(v, bool)}
+        extra = {k: v for k, v in plant.items() if k not in values}
+        if extra:
+            bad = ", ".join(f"{k} = {shown(v)}" for k, v in extra.items())
+            raise UsageError(f"{path}: [plant] values must be numbers: {bad}")
         missing = [k for k in ("J", "Fc", "Fs", "vs", "sigma0", "sigma1", "sigma2", "Km")
                    if k not in values]
         if missing:
@@ -241,10 +246,6 @@ class ConfigBuilder:
                 hint = " (" + "; ".join(f"{k} was not identified: {why[k]}" for k in keys) + \
                     f"; rerun fcls identify with --assume {keys[0]}=VALUE)"
             raise UsageError(f"{path}: [plant] is missing {', '.join(missing)}{hint}")
-        extra = {k: v for k, v in plant.items() if k not in values}
-        if extra:
-            bad = ", ".join(f"{k} = {v!r}" for k, v in extra.items())
-            raise UsageError(f"{path}: [plant] values must be numbers: {bad}")
         apply_values("plant", self.cfg["plant"], values, PLANT, str(path))
         try:
             check_plant(self.cfg["plant"])

@@ -84,6 +84,8 @@ def parse_columns(text):
             continue
         sig, eq, col = item.partition("=")
         sig = sig.strip()
+        if sig in out:
+            raise UsageError(f"--columns: signal {outputs.shown(sig)} given twice")
         out[sig] = _column_ref(col if eq else i, f"--columns {sig}")
     return out
 
@@ -102,6 +104,8 @@ def parse_calibration(items):
             raise UsageError(f"--calibration {item!r}: GAIN and OFFSET must be numbers") from None
         if not (math.isfinite(gain) and math.isfinite(offset)):
             raise UsageError(f"--calibration {item!r}: GAIN and OFFSET must be finite")
+        if sig.strip() in out:
+            raise UsageError(f"--calibration: signal {outputs.shown(sig.strip())} given twice")
         out[sig.strip()] = (gain, offset)
     return out
 
