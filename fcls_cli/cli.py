@@ -59,7 +59,7 @@ class FclsGroup(click.Group):
             raise CommandError(shown(str(exc), 400), exc.exit_code) from None
         except click.UsageError as exc:
             # click's own usage errors: keep them to one line as well
-            raise CommandError(exc.format_message(), 2) from None
+            raise CommandError(shown(exc.format_message(), 400), 2) from None
         except (click.ClickException, click.exceptions.Exit, click.Abort, KeyboardInterrupt,
                 SystemExit):
             raise
@@ -369,6 +369,7 @@ def report(v, logs, out, json_path, csv_path, baseline, title, thesis, pre, post
     with _outputs(v, force):
         outputs.plan([out, json_path, csv_path], logs, force, [figures_dir],
                      may_create_dirs=False)
+        outputs.check_pattern_free(figures_dir, "scenario*-*.png", force, "a figure")
         rep = make_report(logs, out, json_path, csv_path, baseline, options, title, command,
                           thesis, force, figures_dir=figures_dir)
     v.result(f"wrote {out}: {len(rep.inputs)} logs in {len(rep.scenarios)} scenario(s)")

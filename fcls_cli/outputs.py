@@ -134,11 +134,16 @@ def check_output(path, force):
         if not force:
             raise UsageError(f"{shown(path)}: exists; use --force to overwrite")
     _check_directory(parent, path)
-    limit = _name_max(parent)
+    check_name_length(path, parent)
+    return path
+
+
+def check_name_length(path, directory):
+    """Refuse a name whose temporary name would not fit ``directory``'s name limit."""
+    limit = _name_max(directory)
     if len(os.fsencode(tmp_path(path).name)) > limit:
         raise UsageError(f"{shown(path)}: the file name is too long (its temporary name "
                          f".NAME.PID.tmp must fit the file system's {limit} bytes)")
-    return path
 
 
 def check_output_dir(path, may_create=True):
@@ -163,6 +168,18 @@ def check_output_dir(path, may_create=True):
     if not os.access(path, os.W_OK | os.X_OK):
         raise UsageError(f"{shown(path)}: directory is not writable")
     return path
+
+
+def check_pattern_free(directory, pattern, force, what):
+    """Before work: refuse (without ``force``) a directory already holding ``pattern`` files.
+
+    For outputs whose names are known only after the work (the report's figures).
+    """
+    if directory is None or force or not Path(directory).is_dir():
+        return
+    found = sorted(Path(directory).glob(pattern))
+    if found:
+        raise UsageError(f"{shown(found[0])}: exists ({what}); use --force to overwrite")
 
 
 def _key(path):

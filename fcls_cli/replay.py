@@ -481,6 +481,9 @@ def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
     targets = {v.label: out_dir / f"{v.label}.h5" for v in variants}
     if out_dir.is_dir():
         outputs.plan(targets.values(), [log_path, params_file, weights], force, [out_dir])
+    else:  # created below: only the names can be checked now
+        for t in targets.values():
+            outputs.check_name_length(t, out_dir.parent)
     if open_loop:
         log.require(["v_ref", "x_m", "v_m", "u"], "by --open-loop")
     base = base_config(log, params_file, sets, require_pi=not open_loop)
