@@ -184,9 +184,21 @@ def verbosity_options(f):
 
 
 def _progress(n_total, verbosity):
-    """A progress callback for long runs on a terminal, else None."""
-    if verbosity.level < 0 or not sys.stderr.isatty() or n_total < 500_000:
+    """Progress of a long run: a bar on a terminal, a line per tenth otherwise, none with -q."""
+    if verbosity.level < 0 or n_total < 500_000:
         return None, None
+    if not sys.stderr.isatty():
+        if n_total < validate.STREAM_SAMPLES:
+            return None, None
+        shown_tenths = {"last": 0}
+
+        def lines(done):
+            tenth = done * 10 // n_total
+            if tenth > shown_tenths["last"] and done < n_total:
+                shown_tenths["last"] = tenth
+                _echo(f"simulating: {tenth * 10} % ({done:,} of {n_total:,} samples)", err=True)
+
+        return None, lines
     bar = click.progressbar(length=n_total, label="simulating", file=sys.stderr)
     state = {"done": 0}
 

@@ -341,6 +341,80 @@ def _write_h5(log, fh, created_utc, target):
                                   f"({guard.error.strerror or guard.error}); nothing written")
 
 
+class LogStream:
+    """Write one log in chunks (memory flat in run length): a context manager.
+
+    ``append`` adds samples to every signal and trace; ``finish`` records the events
+    and the compensator state. The bytes go through the output layer's guard, like
+    :func:`write_log`: a full disk or an I/O error is raised as an OutputError naming
+    ``target`` when the stream is closed.
+    """
+
+    def __init__(self, fh, target, attrs, units, trace_units, created_utc=None):
+        self.target = target
+        self.n = 0
+        self._guard = outputs.guarded(fh)
+        self._f = h5py.File(self._guard, "w", track_order=True)
+        f = self._f
+        f.attrs["fcls_format"] = FORMAT
+        f.attrs["fcls_format_version"] = FORMAT_VERSION
+        f.attrs["created_utc"] = created_utc or utc_now()
+        for key in ("source", "producer", "title", "compensator", "label", "config"):
+            if key in attrs:
+                f.attrs[key] = str(attrs[key])
+        f.attrs["sample_rate_hz"] = float(attrs["sample_rate_hz"])
+        self._sets = {}
+        for group, names in (("signals", units), ("compensator", trace_units)):
+            g = f.create_group(group, track_order=True)
+            for name, unit in names.items():
+                ds = g.create_dataset(name, shape=(0,), maxshape=(None,), dtype=np.float64,
+                                      chunks=(65536,), track_times=False, **_COMPRESS)
+                ds.attrs["units"] = unit
+                self._sets[(group, name)] = ds
+
+    def append(self, signals, traces):
+        """Add the next samples (``{name: 1-D array}``, equal lengths)."""
+        if self._guard.error is not None:  # the disk is full: stop the run now
+            raise OSError(self._guard.error.errno, self._guard.error.strerror)
+        m = len(signals["t"])
+        for (group, name), ds in self._sets.items():
+            data = (signals if group == "signals" else traces)[name]
+            ds.resize((self.n + m,))
+            ds[self.n:self.n + m] = np.asarray(data, dtype=np.float64)
+        self.n += m
+
+    def finish(self, events, state):
+        """Record the run's events and the compensator's final state."""
+        if state:
+            st = self._f["compensator"].create_group("state", track_order=True)
+            for name, data in state.items():
+                st.create_dataset(name, data=np.atleast_1d(np.asarray(data, np.float64)),
+                                  track_times=False)
+        ev = self._f.create_group("events", track_order=True)
+        if events:
+            ds = ev.create_dataset("t", data=np.array([e["t"] for e in events]),
+                                   track_times=False)
+            ds.attrs["units"] = "s"
+            ev.create_dataset("reason", data=[e["reason"] for e in events],
+                              dtype=h5py.string_dtype(), track_times=False)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        try:
+            self._f.close()
+        except OSError:
+            if self._guard.error is None and exc[0] is None:
+                raise
+        if self._guard.error is not None and (exc[0] is None
+                                              or not issubclass(exc[0], KeyboardInterrupt)):
+            raise outputs.OutputError(f"{outputs.shown(self.target)}: cannot write "
+                                      f"({self._guard.error.strerror or self._guard.error}); "
+                                      "nothing written")
+        return False
+
+
 def _fill_h5(f, log, created_utc):
     f.attrs["fcls_format"] = FORMAT
     f.attrs["fcls_format_version"] = FORMAT_VERSION

@@ -33,6 +33,7 @@ sample's sub-evaluations, and the buffers advance once per sample.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numba as nb
 import numpy as np
@@ -166,15 +167,20 @@ def _velocity_sample(sens_p, ls, xm, vt, dt):
     return v
 
 
-@nb.njit(LOOP_SIG, cache=True)
-def run_loop(k0, k1, plant_p, ctrl_p, sens_p, safe_p, refs, u_ff, noise, load_fn, load_p,
-             comp_fn, comp_p, comp_s, comp_tr, out, ls, ev):
-    """Run samples ``k0 <= k < k1`` of the closed loop, resumable from ``ls``.
+LOOP_AT_SIG = types.void(types.int64, types.int64, types.int64, types.int64, A1, A1, A1, A1,
+                         A2, A1, A1, LOAD_FT, A1, COMP_FT, A1, A1, A2, A2, A1, A1)
 
-    ``ev`` returns ``[samples done, event code, event time]``; a non-zero
-    event stops the run after recording its sample.
+
+@nb.njit(LOOP_AT_SIG, cache=True)
+def run_loop_at(k0, k1, base, n, plant_p, ctrl_p, sens_p, safe_p, refs, u_ff, noise, load_fn,
+                load_p, comp_fn, comp_p, comp_s, comp_tr, out, ls, ev):
+    """Run samples ``k0 <= k < k1`` of an ``n``-sample run, the arrays holding ``base..``.
+
+    Sample ``k`` is column ``k - base`` of ``refs``, ``u_ff``, ``noise``, ``comp_tr``
+    and ``out``; ``refs`` also holds sample ``k1`` unless ``k1 == n`` (the sub-steps
+    interpolate towards it). With ``base = 0`` and whole-run arrays this is
+    :func:`run_loop`; a streamed run passes one chunk's arrays at a time.
     """
-    n = out.shape[1]
     dt = ctrl_p[C_DT]
     mult = int(ctrl_p[C_MULT])
     h = dt / mult
@@ -203,10 +209,11 @@ def run_loop(k0, k1, plant_p, ctrl_p, sens_p, safe_p, refs, u_ff, noise, load_fn
     for k in range(k0, k1):
         t = k * dt
         scale = drift_scale(plant_p, t)
-        nz = noise[k] if have_noise else 0.0
+        i0 = k - base
+        nz = noise[i0] if have_noise else 0.0
         xm, vt, vf = _measure(sens_p, st[0], st[1], nz, vf, k == 0, h)
         vm = _velocity_sample(sens_p, ls, xm, vt, dt)
-        vr, xr, ar = refs[0, k], refs[1, k], refs[2, k]
+        vr, xr, ar = refs[0, i0], refs[1, i0], refs[2, i0]
         # PI velocity loop (position mode: a P position loop sets the velocity command)
         if mode == 2:
             ufb = 0.0
@@ -224,27 +231,27 @@ def run_loop(k0, k1, plant_p, ctrl_p, sens_p, safe_p, refs, u_ff, noise, load_fn
                     vm = _quantise(vt, vquant)
                 if k + 1 < n:
                     f = j / mult
-                    vr = refs[0, k] + f * (refs[0, k + 1] - refs[0, k])
-                    xr = refs[1, k] + f * (refs[1, k + 1] - refs[1, k])
-                    ar = refs[2, k] + f * (refs[2, k + 1] - refs[2, k])
+                    vr = refs[0, i0] + f * (refs[0, i0 + 1] - refs[0, i0])
+                    xr = refs[1, i0] + f * (refs[1, i0 + 1] - refs[1, i0])
+                    ar = refs[2, i0] + f * (refs[2, i0 + 1] - refs[2, i0])
             inp[IN_T], inp[IN_VREF], inp[IN_XREF], inp[IN_AREF] = tj, vr, xr, ar
             inp[IN_XM], inp[IN_VM], inp[IN_UFB] = xm, vm, ufb
             uc = comp_fn(comp_p, comp_s, inp, tr)
             if not math.isfinite(uc):
                 code = 4
                 uc = 0.0
-            u = min(max(ufb + uc + u_ff[k], umin), umax)
+            u = min(max(ufb + uc + u_ff[i0], umin), umax)
             ua = uprev if delay else u
             uprev = u
             if j == 0:
                 for i in range(ntr):
-                    comp_tr[i, k] = tr[i]
-                out[S_T, k], out[S_VREF, k], out[S_XREF, k], out[S_AREF, k] = t, vr, xr, ar
-                out[S_XM, k], out[S_VM, k], out[S_U, k] = xm, vm, u
-                out[S_UFB, k], out[S_UCOMP, k] = ufb, uc
-                out[S_X, k], out[S_V, k], out[S_Z, k] = st[0], st[1], st[2]
+                    comp_tr[i, i0] = tr[i]
+                out[S_T, i0], out[S_VREF, i0], out[S_XREF, i0], out[S_AREF, i0] = t, vr, xr, ar
+                out[S_XM, i0], out[S_VM, i0], out[S_U, i0] = xm, vm, u
+                out[S_UFB, i0], out[S_UCOMP, i0] = ufb, uc
+                out[S_X, i0], out[S_V, i0], out[S_Z, i0] = st[0], st[1], st[2]
                 T = km * ua - load_fn(load_p, t, st[0], st[1])
-                out[S_F, k] = friction_now(plant_p, st, T, scale)
+                out[S_F, i0] = friction_now(plant_p, st, T, scale)
                 if safe_p[G_ENABLED] != 0.0:
                     if abs(xm) > safe_p[G_XLIM]:
                         code = 1
@@ -263,6 +270,17 @@ def run_loop(k0, k1, plant_p, ctrl_p, sens_p, safe_p, refs, u_ff, noise, load_fn
             break
     ls[L_I], ls[L_VF], ls[L_UPREV] = integ, vf, uprev
     ls[L_X], ls[L_V], ls[L_Z] = st[0], st[1], st[2]
+
+@nb.njit(LOOP_SIG, cache=True)
+def run_loop(k0, k1, plant_p, ctrl_p, sens_p, safe_p, refs, u_ff, noise, load_fn, load_p,
+             comp_fn, comp_p, comp_s, comp_tr, out, ls, ev):
+    """Run samples ``k0 <= k < k1`` of the closed loop, resumable from ``ls``.
+
+    ``ev`` returns ``[samples done, event code, event time]``; a non-zero
+    event stops the run after recording its sample. The arrays hold the whole run.
+    """
+    run_loop_at(k0, k1, 0, out.shape[1], plant_p, ctrl_p, sens_p, safe_p, refs, u_ff, noise,
+                load_fn, load_p, comp_fn, comp_p, comp_s, comp_tr, out, ls, ev)
 
 
 class SimulationResult(Log):
@@ -446,6 +464,120 @@ def simulate(cfg, reference=None, comp_state=None, load=None, progress=None, chu
                               analysis_units=analysis_units)
     result._metrics = rm  # the summaries do not depend on the period; reuse them
     return result
+
+
+STREAMED_REFERENCES = ("sine", "turnaround", "triangle", "cosine_position")
+
+
+def can_stream(cfg, reference=None):
+    """Whether :func:`simulate_stream` can run ``cfg``: a generator that is a function of
+    ``t`` alone (the velocity and position references), not a given reference."""
+    return reference is None and cfg["reference"]["name"] in STREAMED_REFERENCES
+
+
+def _chunk_reference(cfg, gen, k0, k1, n, x_start):
+    """Reference samples ``k0..k1`` (``k1`` included unless it is ``n``), ``x_ref``
+    continued from ``x_start`` (the previous chunk's value at ``k0``)."""
+    fs = cfg["run"]["sample_rate_hz"]
+    stop = min(k1 + 1, n)
+    t = np.arange(k0, max(stop, k0 + 2)) / fs  # as sample_times: k / fs
+    ref = gen.build(cfg["reference"], t)
+    x = np.asarray(ref.x_ref, float)
+    if x_start is not None:
+        x = x + (x_start - x[0])
+    m = stop - k0
+    refs = np.ascontiguousarray(np.vstack([ref.v_ref[:m], x[:m], ref.a_ref[:m]]), dtype=float)
+    return refs, np.ascontiguousarray(ref.u_ff[:m], dtype=float), ref
+
+
+def simulate_stream(cfg, sink, comp_state=None, progress=None, chunk=200_000, title="",
+                    label=None):
+    """:func:`simulate`, chunk by chunk into ``sink`` (a :class:`fcls_cli.log.LogStream`).
+
+    Memory is flat in run length: the reference, the tacho noise and the signals exist
+    one chunk at a time. ``sink`` is made with ``stream_layout(cfg)``; returns a
+    :class:`StreamedRun` (no signals, no metrics). Only for ``can_stream(cfg)``.
+    """
+    fs = cfg["run"]["sample_rate_hz"]
+    n = int(round(cfg["run"]["duration"] * fs))
+    dt = 1.0 / fs
+    gen = REFERENCES[cfg["reference"]["name"]]
+    period = gen.build(cfg["reference"], np.array([0.0, dt])).period
+    comp = COMPENSATORS[cfg["compensator"]["name"]](cfg["compensator"], cfg["plant"], dt,
+                                                    period)
+    if comp_state:
+        comp.load_state(comp_state)
+    comp_p, comp_s = comp.pack()
+    plant_p = pack_plant(cfg)
+    sens_p = pack_sensors(cfg["sensors"], dt)
+    safe = cfg["safeguard"]
+    safe_p = np.array([1.0 if safe["enabled"] else 0.0, safe["x_limit"], safe["v_limit"]])
+    std = cfg["sensors"]["tacho_noise"]
+    rng = np.random.default_rng(cfg["seed"]) if std > 0.0 else None
+    load_fn, load_p = builtin_load, pack_load(cfg["disturbances"])
+    ls = new_loop_state(sens_p)
+    ev = np.zeros(3)
+    done, x_start, ctrl_p = 0, None, None
+    while done < n:
+        k1 = min(done + chunk, n)
+        refs, u_ff, ref = _chunk_reference(cfg, gen, done, k1, n, x_start)
+        if ctrl_p is None:
+            ctrl_p = pack_controller(cfg["controller"], dt, ref.mode)
+        x_start = refs[1, -1]
+        noise = rng.normal(0.0, std, k1 - done) if rng is not None else np.zeros(0)
+        out = np.zeros((len(SIGNALS), k1 - done))
+        comp_tr = np.zeros((len(comp.trace), k1 - done))
+        run_loop_at(done, k1, done, n, plant_p, ctrl_p, sens_p, safe_p, refs, u_ff, noise,
+                    load_fn, load_p, comp.kernel, comp_p, comp_s, comp_tr, out, ls, ev)
+        got = int(ev[0]) - done
+        sink.append({name: out[i, :got] for i, (name, _) in enumerate(SIGNALS)},
+                    {name: comp_tr[i, :got] for i, (name, _) in enumerate(comp.trace)})
+        done = int(ev[0])
+        interrupt.check()
+        if progress is not None:
+            progress(done)
+        if ev[1] != 0:
+            break
+    events = []
+    if ev[1] != 0:
+        events.append({"t": float(ev[2]), "reason": EVENTS[int(ev[1])]})
+    sink.finish(events, comp.final_state(comp_s))
+    return StreamedRun(attrs=stream_layout(cfg, title, label)[0], events=events, n=done,
+                       sample_rate_hz=fs)
+
+
+def stream_layout(cfg, title="", label=None):
+    """``(attrs, signal units, trace units)`` of a streamed run's log."""
+    comp_cls = COMPENSATORS[cfg["compensator"]["name"]]
+    dt = 1.0 / cfg["run"]["sample_rate_hz"]
+    comp = comp_cls(cfg["compensator"], cfg["plant"], dt,
+                    REFERENCES[cfg["reference"]["name"]].build(
+                        cfg["reference"], np.array([0.0, dt])).period)
+    attrs = {"source": "simulation", "sample_rate_hz": float(cfg["run"]["sample_rate_hz"]),
+             "producer": f"fcls {__version__}", "title": title, "compensator": comp.name,
+             "config": to_json(cfg)}
+    if label:
+        attrs["label"] = label
+    return attrs, dict(SIGNALS), dict(comp.trace)
+
+
+@dataclass
+class StreamedRun:
+    """What a streamed simulation returns: its log is on disk, not in memory."""
+
+    attrs: dict
+    events: list
+    n: int
+    sample_rate_hz: float
+
+    @property
+    def duration(self):
+        """Run length in s."""
+        return self.n / self.sample_rate_hz
+
+    def metrics(self):
+        """None: a streamed run's metrics are computed by ``fcls report`` from its log."""
+        return None
 
 
 def tacho_noise(cfg, n):

@@ -26,6 +26,11 @@ DEFAULT_MEMORY_LIMIT = 8 << 30
 # the work arrays of the loop, measured (0.8 GB per simulated hour at 1 kHz) and rounded up.
 BYTES_PER_SAMPLE = 256
 MIN_SAMPLES = 2
+# Runs longer than this (about 33 minutes at 1 kHz) are streamed to their log in chunks.
+STREAM_SAMPLES = 2_000_000
+STREAM_CHUNK = 200_000
+SAMPLES_ENV = "FCLS_MAX_SAMPLES"
+DEFAULT_MAX_SAMPLES = 10**9
 _SUFFIX = {"": 1, "K": 1 << 10, "M": 1 << 20, "G": 1 << 30, "T": 1 << 40}
 
 
@@ -117,11 +122,43 @@ def run_samples(duration, rate, what="the run"):
     return int(round(n))
 
 
+def streams(cfg):
+    """Whether a simulation of ``cfg`` is long enough to be streamed (over
+    ``STREAM_SAMPLES`` samples; its reference must allow it, :func:`fcls_cli.loop.can_stream`)."""
+    return cfg["run"]["duration"] * cfg["run"]["sample_rate_hz"] > STREAM_SAMPLES
+
+
+def max_samples():
+    """The run-length limit in samples (``FCLS_MAX_SAMPLES``, default 10**9)."""
+    text = os.environ.get(SAMPLES_ENV, "").strip()
+    if not text:
+        return DEFAULT_MAX_SAMPLES
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value >= MIN_SAMPLES):
+        raise UsageError(f"{SAMPLES_ENV}={_show(text)}: expected a number of samples >= 2")
+    return int(value)
+
+
 def simulation_estimate(cfg):
-    """``(samples, bytes)`` a simulation of ``cfg`` will hold; checked against the limit."""
+    """``(samples, bytes)`` a simulation of ``cfg`` will hold; checked against the limits.
+
+    A streamed run (long, with a generated reference) holds one chunk at a time, so its
+    memory does not grow with its length; every run is limited to :func:`max_samples`.
+    """
+    from fcls_cli.loop import STREAMED_REFERENCES
+
     run = cfg["run"]
     n = run_samples(run["duration"], run["sample_rate_hz"])
-    nbytes = float(n) * BYTES_PER_SAMPLE
+    limit = max_samples()
+    if n > limit:
+        raise UsageError(f"a run of {n if n < 10**15 else float(n):.4g} samples "
+                         f"({run['duration']:g} s at {run['sample_rate_hz']:g} Hz) is above "
+                         f"the run-length limit of {limit:.4g} samples ({SAMPLES_ENV} sets it)")
+    streamed = streams(cfg) and cfg["reference"]["name"] in STREAMED_REFERENCES
+    nbytes = float(min(n, STREAM_CHUNK) if streamed else n) * BYTES_PER_SAMPLE
     count = f"{n:,}" if n < 10**15 else f"{float(n):.3g}"
     check_memory(nbytes, f"a run of {count} samples ({run['duration']:g} s at "
                          f"{run['sample_rate_hz']:g} Hz)")
