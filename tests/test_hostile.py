@@ -438,7 +438,8 @@ VALUES = [
     (["identify", "a.h5", "-o", "p.toml", "--assume", "=3"], "--assume"),
     (["simulate", "--duration", "inf", "-o", "s.h5"], "run.duration"),
     (["simulate", "--duration", "nan", "-o", "s.h5"], "run.duration"),
-    (["simulate", "--duration", "1e300", "-o", "s.h5"], "memory"),
+    (["simulate", "--duration", "1e300", "-o", "s.h5"], "run-length limit"),
+    (["simulate", "--duration", "5e5", "--reference", "exp_torque", "-o", "s.h5"], "memory"),
     (["simulate", "--duration", "1e-9", "-o", "s.h5"], "sample"),
     (["simulate", "--duration", "-1", "-o", "s.h5"], "run.duration"),
     (["simulate", "--set", "plant.J=inf", "-o", "s.h5"], "plant.J"),
@@ -450,7 +451,9 @@ VALUES = [
     (["simulate", "--set", "disturbances.ripple_amplitude=-inf", "-o", "s.h5"], "ripple"),
     (["simulate", "--set", "sensors.tacho_noise=nan", "-o", "s.h5"], "tacho_noise"),
     (["simulate", "--set", "reference.amplitude=inf", "-o", "s.h5"], "amplitude"),
-    (["simulate", "--set", "run.sample_rate_hz=1e9", "-o", "s.h5"], "memory"),
+    (["simulate", "--set", "run.sample_rate_hz=1e9", "-o", "s.h5"], "run-length limit"),
+    (["simulate", "--set", "run.sample_rate_hz=1e7", "--reference", "presliding", "-o",
+      "s.h5"], "memory"),
     (["simulate", "--set", "run.sample_rate_hz=inf", "-o", "s.h5"], "sample_rate_hz"),
     (["simulate", "--set", "plant.substeps=1.5", "-o", "s.h5"], "plant.substeps"),
     (["simulate", "--set", "plant.model=" + "x" * 100_000, "-o", "s.h5"], "plant.model"),
@@ -547,6 +550,10 @@ def test_memory_limit_is_configurable(work):
              ["s.h5"], (2,), "FCLS_MEMORY_LIMIT", env={"FCLS_MEMORY_LIMIT": "lots"})
     run_case("memory_limit", work, ["simulate", "--duration", "1", "-o", "s.h5"], (),
              ["s.h5"], (0,), env={"FCLS_MEMORY_LIMIT": "100M"})
+    run_case("memory_limit", work, ["simulate", "--duration", "3", "-o", "s.h5"], (),
+             ["s.h5"], (2,), "FCLS_MAX_SAMPLES", env={"FCLS_MAX_SAMPLES": "1000"})
+    run_case("memory_limit", work, ["simulate", "--duration", "3", "-o", "s.h5"], (),
+             ["s.h5"], (2,), "FCLS_MAX_SAMPLES", env={"FCLS_MAX_SAMPLES": "nan"})
 
 
 # -- inputs ---------------------------------------------------------------------------------
