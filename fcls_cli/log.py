@@ -333,7 +333,7 @@ def _write_h5(log, fh, created_utc, target):
     try:
         with h5py.File(guard, "w", track_order=True) as f:
             _fill_h5(f, log, created_utc)
-    except OSError:
+    except Exception:  # after a failed write HDF5 may fail in its own way: report the cause
         if guard.error is None:
             raise
     if guard.error is not None:
@@ -506,6 +506,17 @@ def _units(ds, path, label, expected=None):
     if expected is None and units not in KNOWN_UNITS:
         raise DataError(f"{path}: {label} has unknown units {units!r}")
     return units
+
+
+def sample_count(path):
+    """The number of samples of the log at ``path`` from its metadata (no data read),
+    or None if it cannot tell (:func:`read_log` then says why)."""
+    try:
+        with h5py.File(path, "r") as f:
+            ds = f["signals"]["t"]
+            return int(ds.shape[0]) if isinstance(ds, h5py.Dataset) and ds.ndim == 1 else None
+    except Exception:  # any damage: the validating reader reports it
+        return None
 
 
 def read_log(path, signals=None):

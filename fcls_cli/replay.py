@@ -462,6 +462,9 @@ def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
     ReplayOutcomes
     """
     log_path = Path(log_path)
+    n_logged = logmod.sample_count(log_path) if log_path.is_file() else None
+    if n_logged is not None:  # before the log is read: its size alone may be too much
+        validate.compensate_estimate(n_logged, 0)
     full = logmod.read_log(log_path)
     log, run_no, n_runs = select_run(full, run)
     explicit = bool(variants)
