@@ -54,6 +54,15 @@ def _name_max(directory):
         return 255
 
 
+def final_path(path):
+    """Where an output is written: a symlink to an existing file is followed (the file is
+    replaced, the link kept), anything else is the name itself."""
+    path = Path(path)
+    if os.path.islink(path) and os.path.exists(path):
+        return Path(os.path.realpath(path))
+    return path
+
+
 def tmp_path(path):
     """The temporary name beside ``path``: ``.NAME.PID.tmp``."""
     path = Path(path)
@@ -128,13 +137,15 @@ def check_output(path, force):
             if target is not None and not stat.S_ISREG(target.st_mode):
                 raise UsageError(f"{shown(path)}: is {_describe_mode(target.st_mode)}, not a "
                                  "regular file; not overwritten")
+            if target is not None:  # written through the link: check where it points
+                parent = _parent(final_path(path))
         elif not stat.S_ISREG(lst.st_mode):
             raise UsageError(f"{shown(path)}: is {_describe_mode(lst.st_mode)}, not a "
                              "regular file; not overwritten")
         if not force:
             raise UsageError(f"{shown(path)}: exists; use --force to overwrite")
     _check_directory(parent, path)
-    check_name_length(path, parent)
+    check_name_length(final_path(path), parent)
     return path
 
 
@@ -518,7 +529,8 @@ class Transaction:
         ``write`` may be handed a guarded file (see :func:`guarded`); a full disk or an
         I/O error raises :class:`OutputError` naming ``path``.
         """
-        path = Path(path)
+        shown_as = Path(path)
+        path = final_path(path)
         tmp = tmp_path(path)
         try:
             try:
@@ -527,7 +539,7 @@ class Transaction:
                 os.unlink(tmp)
                 fd = os.open(tmp, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o666)
         except OSError as exc:
-            raise OutputError(f"{shown(path)}: cannot write ({_os_reason(exc)})") from None
+            raise OutputError(f"{shown(shown_as)}: cannot write ({_os_reason(exc)})") from None
         self.staged.append((tmp, path))
         try:
             with os.fdopen(fd, "w+b") as fh:
@@ -535,7 +547,7 @@ class Transaction:
                 fh.flush()
                 os.fsync(fh.fileno())
         except OSError as exc:
-            raise OutputError(f"{shown(path)}: cannot write ({_os_reason(exc)}); "
+            raise OutputError(f"{shown(shown_as)}: cannot write ({_os_reason(exc)}); "
                               "nothing written") from None
         return tmp
 

@@ -187,6 +187,12 @@ def test_fifo_directory_and_symlinks(work):
     run_case("special_file", work, ["simulate", "--duration", "1", "-o", "newdir/"], (),
              ("newdir",), (2,), "names a directory")
     assert not os.path.lexists(work / "newdir")
+    (work / "real").mkdir()
+    (work / "real" / "old.h5").write_bytes(b"old")
+    os.symlink("real/old.h5", work / "link.h5")
+    run_case("special_file", work, ["simulate", "--duration", "1", "-o", "link.h5", "--force"],
+             (), (), (0,))
+    assert os.path.islink(work / "link.h5") and read_log(work / "real" / "old.h5").n == 1000
     os.symlink("/dev/null", work / "devlink.h5")
     run_case("special_file", work, ["simulate", "--duration", "1", "-o", "devlink.h5",
                                     "--force"], (), (), (2,), "character device")
@@ -286,7 +292,8 @@ def test_real_full_disk(work, small_tmpfs):
             (["simulate", "--duration", "20", "-o", small_tmpfs / "keep.h5", "--force"], (1,)),
             (["import", "a.csv", "--columns", "t,x_m,v_m,u", "-o", small_tmpfs / "i.h5"],
              (0, 1)),
-            (["compensate", "a.h5", "-o", small_tmpfs / "rep"], (1,))):
+            (["compensate", "a.h5", "-o", small_tmpfs / "rep", "--compensator", "coulomb"],
+             (1,))):
         r = run_case("disk_full_real", work, args, ["a.h5", "a.csv"], (), codes)
         assert "Exception ignored" not in r.output
         if r.exit_code:
