@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fcls_cli import __version__, outputs
+from fcls_cli import __version__, outputs, validate
 from fcls_cli import config as cfgmod
 from fcls_cli import log as logmod
 from fcls_cli.errors import DataError, UsageError
@@ -622,6 +622,7 @@ def import_files(paths, out, columns=None, calibration=None, rate=None, mapping=
         rate_source = "--rate"
     _check_rig(rig)
     targets = _targets(paths, out, force, [mapping])
+    validate.import_estimate(paths)
     delimiter = m.options.get("delimiter")
     runs = [_read_run(p, cols, cal, delimiter) for p in paths]
     logs = {target: _assemble([runs[i] for i in idx], rig, rate_source, cols, cal, experiment,

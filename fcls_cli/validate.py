@@ -194,3 +194,21 @@ def compensate_options(train_periods, period, run):
     optional_number("--train-periods", train_periods, low=0, integer=True)
     optional_number("--period", period, low=0.0, strict_low=True)
     optional_number("--run", run, low=1, integer=True)
+
+
+# Bytes an import holds per byte of its input files (text parsed into float64
+# columns and the log written from them; measured at about 4).
+IMPORT_BYTES_PER_BYTE = 6
+
+
+def import_estimate(paths):
+    """Bytes ``import`` will hold for ``paths`` (from their sizes); checked against the limit."""
+    total = 0
+    for p in paths:
+        try:
+            total += os.stat(p).st_size
+        except OSError:
+            continue  # the reader names it
+    nbytes = float(total) * IMPORT_BYTES_PER_BYTE
+    check_memory(nbytes, f"importing {len(paths)} file(s) of {_size(total)}")
+    return nbytes

@@ -559,6 +559,9 @@ def test_memory_limit_is_configurable(work):
              ["s.h5"], (0,), env={"FCLS_MEMORY_LIMIT": "100M"})
     run_case("memory_limit", work, ["compensate", "a.h5", "-o", "rep"], ["a.h5"], ["rep"],
              (2,), "FCLS_MEMORY_LIMIT", env={"FCLS_MEMORY_LIMIT": "1M"})
+    run_case("memory_limit", work, ["import", "a.csv", "--columns", "t,x_m,v_m,u", "-o",
+                                    "i.h5"], ["a.csv"], ["i.h5"], (2,), "FCLS_MEMORY_LIMIT",
+             env={"FCLS_MEMORY_LIMIT": "100K"})
     run_case("memory_limit", work, ["simulate", "--duration", "3", "-o", "s.h5"], (),
              ["s.h5"], (2,), "FCLS_MAX_SAMPLES", env={"FCLS_MAX_SAMPLES": "1000"})
     run_case("memory_limit", work, ["simulate", "--duration", "3", "-o", "s.h5"], (),
