@@ -71,9 +71,11 @@ class FclsGroup(click.Group):
         except RecursionError:
             raise CommandError("an input is nested too deeply to read", 1) from None
         except OSError as exc:  # stdout or a file the library did not name (full disk, EIO)
-            _silence_stdout()
-            where = f"{shown(exc.filename)}: " if exc.filename else "standard output: " \
-                if exc.errno in (errno.ENOSPC, errno.EIO, errno.EDQUOT) else ""
+            stdout = not exc.filename and exc.errno in (errno.ENOSPC, errno.EIO, errno.EDQUOT)
+            if stdout:
+                _silence_stdout()  # its buffer could not be written: not again at exit
+            where = f"{shown(exc.filename)}: " if exc.filename else \
+                "standard output: " if stdout else ""
             raise CommandError(f"{where}{exc.strerror or type(exc).__name__}", 1) from None
         except Exception as exc:  # a bug: still one line, the traceback with -vv
             if ctx.obj is not None and getattr(ctx.obj, "level", 0) >= 2:

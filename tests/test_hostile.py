@@ -273,6 +273,13 @@ def test_disk_full_or_io_error(work, monkeypatch, args, budget, err):
     assert not (work / "rep").exists() or r.exit_code == 0
 
 
+def test_disk_full_in_identify(work, monkeypatch):
+    _inject(monkeypatch, 100, errno.ENOSPC)
+    r = run_case("disk_full_io_error", work, ["identify", "a.h5", "-o", "p.toml", "--report",
+                                              "p.html"], ["a.h5"], ["p.toml", "p.html"], (1,))
+    assert "No space left on device" in r.stderr
+
+
 @pytest.fixture
 def small_tmpfs(tmp_path):
     """A 64 kB tmpfs (root only), else skip."""
