@@ -6,15 +6,20 @@ parameters, outputs). Every error is one line on stderr, without traceback.
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
+import logging
 import os
 import shlex
 import sys
+import warnings
 
 import click
 
-from fcls_cli import __version__
+from fcls_cli import __version__, outputs, validate
 from fcls_cli.errors import FclsError
+from fcls_cli.outputs import shown
 
 EPILOG_SIMULATE = """\b
 Examples:
@@ -32,35 +37,89 @@ class CommandError(click.ClickException):
         self.exit_code = exit_code
 
     def show(self, file=None):
-        click.echo(f"fcls: error: {self.format_message()}", err=True)
+        _echo(f"fcls: error: {self.format_message()}", err=True)
 
 
 class FclsGroup(click.Group):
     """Turns library errors into one-line messages; SIGTERM behaves like Ctrl-C."""
 
     def invoke(self, ctx):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                return self._invoke(ctx)
+            finally:
+                _show_library_warnings(ctx, caught)
+
+    def _invoke(self, ctx):
         try:
-            return super().invoke(ctx)
+            result = super().invoke(ctx)
+            sys.stdout.flush()  # a full stdout device is an error here, not at exit
+            return result
         except FclsError as exc:
-            raise CommandError(str(exc), exc.exit_code) from None
+            raise CommandError(shown(str(exc), 400), exc.exit_code) from None
         except click.UsageError as exc:
             # click's own usage errors: keep them to one line as well
-            raise CommandError(exc.format_message(), 2) from None
+            raise CommandError(shown(exc.format_message(), 400), 2) from None
         except (click.ClickException, click.exceptions.Exit, click.Abort, KeyboardInterrupt,
                 SystemExit):
             raise
         except BrokenPipeError:  # `fcls ... | head`: the reader left; stop quietly
-            devnull = os.open(os.devnull, os.O_WRONLY)
-            os.dup2(devnull, sys.stdout.fileno())
+            _silence_stdout()
             raise SystemExit(0) from None
         except MemoryError:
             raise CommandError("out of memory", 1) from None
+        except RecursionError:
+            raise CommandError("an input is nested too deeply to read", 1) from None
+        except OSError as exc:  # stdout or a file the library did not name (full disk, EIO)
+            stdout = not exc.filename and exc.errno in (errno.ENOSPC, errno.EIO, errno.EDQUOT)
+            if stdout:
+                _silence_stdout()  # its buffer could not be written: not again at exit
+            where = f"{shown(exc.filename)}: " if exc.filename else \
+                "standard output: " if stdout else ""
+            raise CommandError(f"{where}{exc.strerror or type(exc).__name__}", 1) from None
         except Exception as exc:  # a bug: still one line, the traceback with -vv
             if ctx.obj is not None and getattr(ctx.obj, "level", 0) >= 2:
                 raise
             first = str(exc).splitlines()[0] if str(exc) else ""
             raise CommandError(f"internal error: {type(exc).__name__}: {first} "
                                "(rerun with -vv for the traceback)", 1) from None
+
+
+def _echo(message, err=False):
+    """``click.echo`` of text that may hold undecodable file names (shown as U+FFFD)."""
+    text = str(message).encode("utf-8", "surrogateescape").decode("utf-8", "replace")
+    click.echo(text, err=err)
+
+
+def _silence_stdout():
+    """Point stdout at /dev/null, so that the flush at exit cannot fail again."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+
+
+def _show_library_warnings(ctx, caught):
+    """Library warnings (numpy, matplotlib): once each, in one line, with -v only."""
+    level = getattr(ctx.obj, "level", 0) if ctx.obj is not None else 0
+    if level < 1:
+        return
+    seen = set()
+    for w in caught:
+        text = f"{w.category.__name__}: {str(w.message).splitlines()[0] if str(w.message) else ''}"
+        if text not in seen:
+            seen.add(text)
+            _echo(f"warning: a library reported {shown(text)}", err=True)
+
+
+@contextlib.contextmanager
+def _outputs(v, force):
+    """The output session of one writing command (stale temporary files reported)."""
+    note = (lambda m: _echo(f"note: {m}", err=True)) if v.level >= 0 else None
+    with outputs.session(force, note):
+        yield
 
 
 class Verbosity:
@@ -71,23 +130,23 @@ class Verbosity:
 
     def info(self, message):
         if self.level >= 1:
-            click.echo(message, err=True)
+            _echo(message, err=True)
 
     def result(self, message):
         if self.level >= 0:
-            click.echo(message)
+            _echo(message)
 
     def note(self, message):
         if self.level >= 0:
-            click.echo(message, err=True)
+            _echo(message, err=True)
 
     def warn(self, message):
         if self.level >= 0:
-            click.echo(f"warning: {message}", err=True)
+            _echo(f"warning: {message}", err=True)
 
     def debug(self, message):
         if self.level >= 2:
-            click.echo(message, err=True)
+            _echo(message, err=True)
 
 
 @click.group(cls=FclsGroup, context_settings={"help_option_names": ["-h", "--help"]})
@@ -104,6 +163,7 @@ def main(ctx, verbose, quiet):
     from fcls_cli import interrupt
 
     interrupt.install()
+    logging.getLogger("matplotlib").setLevel(logging.ERROR)
     ctx.obj = Verbosity(-1 if quiet else verbose)
 
 
@@ -127,9 +187,21 @@ def verbosity_options(f):
 
 
 def _progress(n_total, verbosity):
-    """A progress callback for long runs on a terminal, else None."""
-    if verbosity.level < 0 or not sys.stderr.isatty() or n_total < 500_000:
+    """Progress of a long run: a bar on a terminal, a line per tenth otherwise, none with -q."""
+    if verbosity.level < 0 or n_total < 500_000:
         return None, None
+    if not sys.stderr.isatty():
+        if n_total < validate.STREAM_SAMPLES:
+            return None, None
+        shown_tenths = {"last": 0}
+
+        def lines(done):
+            tenth = done * 10 // n_total
+            if tenth > shown_tenths["last"] and done < n_total:
+                shown_tenths["last"] = tenth
+                _echo(f"simulating: {tenth * 10} % ({done:,} of {n_total:,} samples)", err=True)
+
+        return None, lines
     bar = click.progressbar(length=n_total, label="simulating", file=sys.stderr)
     state = {"done": 0}
 
@@ -147,9 +219,9 @@ def run_options(f):
                      help="Parameter preset: fcls2001 or spreeuwers1999."),
         click.option("--set", "sets", multiple=True, metavar="SECTION.KEY=VALUE",
                      help="Set one configuration key (repeatable; see `fcls keys`)."),
-        click.option("--config", "config_file", type=click.Path(dir_okay=False),
+        click.option("--config", "config_file", type=click.Path(),
                      help="TOML file with the same sections and keys as --set."),
-        click.option("--params", "params_file", type=click.Path(dir_okay=False),
+        click.option("--params", "params_file", type=click.Path(),
                      help="Plant parameters: a [plant] table (as `fcls identify` writes)."),
         click.option("--seed", type=int, default=None, help="Random seed (default 0)."),
     ]
@@ -179,7 +251,9 @@ def simulate(v, preset, sets, config_file, params_file, seed, reference, duratio
     n = int(round(cfg["run"]["duration"] * cfg["run"]["sample_rate_hz"]))
     bar, update = _progress(n, v)
     try:
-        result = runner.run_simulation(cfg, out, force=force, title=title, progress=update)
+        with _outputs(v, force):
+            result = runner.run_simulation(cfg, out, force=force, title=title,
+                                           progress=update, inputs=[config_file, params_file])
     finally:
         if bar is not None:
             bar.render_finish()
@@ -205,18 +279,18 @@ Examples:
 
 @main.command(epilog=EPILOG_COMPENSATE)
 @verbosity_options
-@click.argument("log", type=click.Path(dir_okay=False))
+@click.argument("log", type=click.Path())
 @click.option("-o", "--output", "out_dir", required=True, type=click.Path(file_okay=False),
               help="Output directory: one replay log per compensator, <label>.h5.")
 @click.option("--compensator", "specs", multiple=True, metavar="[LABEL=]NAME[:KEY=VALUE,...]",
               help="Compensator to replay (repeatable; default: all). `none` is always added.")
-@click.option("--params", "params_file", type=click.Path(dir_okay=False),
+@click.option("--params", "params_file", type=click.Path(),
               help="Identified plant ([plant] table); required for a rig log.")
 @click.option("--set", "sets", multiple=True, metavar="SECTION.KEY=VALUE",
               help="Run keys (sensors, controller, ...), or compensator.KEY / NAME.KEY.")
 @click.option("--train-periods", type=int, default=None,
               help="Reference periods a learning compensator trains for first (default 150).")
-@click.option("--weights", type=click.Path(dir_okay=False),
+@click.option("--weights", type=click.Path(),
               help="Start learning compensators from the weights saved in this log.")
 @click.option("--open-loop", is_flag=True,
               help="Run each compensator on the logged signals, with no plant.")
@@ -243,14 +317,16 @@ def compensate(v, log, out_dir, specs, params_file, sets, train_periods, weights
     """
     from fcls_cli import replay
 
+    validate.compensate_options(train_periods, period, run)
     variants = [replay.parse_variant(s) for s in specs] or None
     periods = replay.DEFAULT_TRAIN_PERIODS if train_periods is None else train_periods
-    outcomes = replay.compensate(log, out_dir, variants, params_file, sets, periods, weights,
-                                 open_loop, force, period=period, run=run,
-                                 train_drift=train_drift, early_stop=early_stop)
+    with _outputs(v, force):
+        outcomes = replay.compensate(log, out_dir, variants, params_file, sets, periods,
+                                     weights, open_loop, force, period=period, run=run,
+                                     train_drift=train_drift, early_stop=early_stop)
     if v.level >= 0:
         for note in getattr(outcomes, "notes", []):
-            click.echo(f"note: {note}", err=True)
+            _echo(f"note: {note}", err=True)
     base = next((o.median_bump for o in outcomes if o.label == "none"), None)
     for o in outcomes:
         line = f"{o.label:<16} {o.path}"
@@ -320,19 +396,19 @@ def report(v, logs, out, json_path, csv_path, baseline, title, thesis, pre, post
     LOGS are log files or directories (every *.h5 in them). Logs are grouped by
     scenario (reference, plant, PI settings); different scenarios are never compared.
     """
-    from fcls_cli.errors import UsageError
     from fcls_cli.metrics import MetricOptions
     from fcls_cli.report import make_report
 
-    if pre < 0 or post <= 0 or stuck_threshold < 0 or not 0.0 <= warmup < 1.0:
-        raise UsageError("--pre >= 0, --post > 0, --stuck-threshold >= 0, 0 <= --warmup < 1")
-    if not 0.0 < ci_level < 1.0 or resamples < 100:
-        raise UsageError("0 < --ci-level < 1 and --resamples >= 100")
+    validate.report_options(pre, post, stuck_threshold, warmup, ci_level, resamples)
     options = MetricOptions(pre=pre, post=post, stuck_threshold=stuck_threshold, warmup=warmup,
                             corner=corner, level=ci_level, resamples=resamples, seed=seed)
     command = shlex.join(["fcls", *sys.argv[1:]]) if sys.argv else "fcls report"
-    rep = make_report(logs, out, json_path, csv_path, baseline, options, title, command, thesis,
-                      force, figures_dir=figures_dir)
+    with _outputs(v, force):
+        outputs.plan([out, json_path, csv_path], logs, force, [figures_dir],
+                     may_create_dirs=False)
+        outputs.check_pattern_free(figures_dir, "scenario*-*.png", force, "a figure")
+        rep = make_report(logs, out, json_path, csv_path, baseline, options, title, command,
+                          thesis, force, figures_dir=figures_dir)
     v.result(f"wrote {out}: {len(rep.inputs)} logs in {len(rep.scenarios)} scenario(s)")
     for sc in rep.scenarios:
         for e in sc.entries:
@@ -384,8 +460,11 @@ def identify(v, logs, out, report_path, experiments, assumptions, v_min, forgett
     from fcls_cli.identify import run as idrun
 
     command = " ".join(["fcls", *sys.argv[1:]]) if sys.argv else "fcls identify"
-    result = idrun.run_identify(logs, out, report_path, list(experiments) or None, assumptions,
-                                v_min, forgetting, zeta, force, command)
+    validate.identify_options(v_min, forgetting, zeta, assumptions)
+    with _outputs(v, force):
+        outputs.plan([out, report_path], logs, force)
+        result = idrun.run_identify(logs, out, report_path, list(experiments) or None,
+                                    assumptions, v_min, forgetting, zeta, force, command)
     for note in result.notes:
         v.note(note)
     for warning in result.warnings:
@@ -418,13 +497,13 @@ Examples:
 
 @main.command("import", epilog=EPILOG_IMPORT)
 @verbosity_options
-@click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.argument("files", nargs=-1, required=True, type=click.Path())
 @click.option("-o", "--output", "out", required=True, type=click.Path(),
               help="The log to write (several files: one log, one run per file); or a "
                    "directory (existing, or ending in /): one log per file, STEM.h5.")
 @click.option("--columns", default=None, metavar="SIG,SIG,... | SIG=COL,...",
               help="Column map: signals in column order, or SIGNAL=NAME/INDEX pairs.")
-@click.option("--mapping", type=click.Path(dir_okay=False),
+@click.option("--mapping", type=click.Path(),
               help="TOML with [columns], [calibration.SIGNAL] gain/offset, [import] rate_hz, "
                    "and the rig's [sensors], [plant], [controller], [run] keys.")
 @click.option("--calibration", multiple=True, metavar="SIGNAL=GAIN,OFFSET",
@@ -448,9 +527,11 @@ def import_(v, files, out, columns, mapping, calibration, sets, rate, experiment
     """
     from fcls_cli import importers
 
-    written = importers.import_files(
-        files, out, importers.parse_columns(columns) if columns else None,
-        importers.parse_calibration(calibration), rate, mapping, experiment, title, force, sets)
+    with _outputs(v, force):
+        written = importers.import_files(
+            files, out, importers.parse_columns(columns) if columns else None,
+            importers.parse_calibration(calibration), rate, mapping, experiment, title, force,
+            sets)
     for path, log in written:
         runs = len(log.run_slices())
         v.result(f"wrote {path}: {log.n} samples at {log.attrs['sample_rate_hz']:g} Hz"
@@ -473,31 +554,31 @@ def info(v, log, as_json):
 
     s = logmod.summary(logmod.read_log(log))
     if as_json:
-        click.echo(json.dumps(s, indent=2, sort_keys=True, default=str))
+        _echo(json.dumps(s, indent=2, sort_keys=True, default=str))
         return
-    click.echo(f"file:         {s['file']}")
-    click.echo(f"source:       {s['source']}")
+    _echo(f"file:         {s['file']}")
+    _echo(f"source:       {s['source']}")
     if s["title"]:
-        click.echo(f"title:        {s['title']}")
-    click.echo(f"producer:     {s['producer']}  created {s['created_utc']}")
-    click.echo(f"compensator:  {s['compensator']}")
-    click.echo(f"samples:      {s['samples']} at {s['sample_rate_hz']:g} Hz "
+        _echo(f"title:        {s['title']}")
+    _echo(f"producer:     {s['producer']}  created {s['created_utc']}")
+    _echo(f"compensator:  {s['compensator']}")
+    _echo(f"samples:      {s['samples']} at {s['sample_rate_hz']:g} Hz "
                f"({s['duration_s']:.3f} s)")
-    click.echo(f"runs:         {s['runs']}")
+    _echo(f"runs:         {s['runs']}")
     if s["runs"] > 1:
         for r in s["run_table"]:
             src = f"  {r['file']} (t0 = {r['t0']:g} s)" if "file" in r else ""
-            click.echo(f"  run {r['run']:<3} samples {r['start']}:{r['stop']}{src}")
+            _echo(f"  run {r['run']:<3} samples {r['start']}:{r['stop']}{src}")
     if s["parent"]:
-        click.echo(f"parent:       {s['parent']}")
-    click.echo("signals:")
+        _echo(f"parent:       {s['parent']}")
+    _echo("signals:")
     for row in s["signals"]:
-        click.echo(f"  {row['name']:<24} {row['units']:<8} "
+        _echo(f"  {row['name']:<24} {row['units']:<8} "
                    f"[{row['min']:.6g}, {row['max']:.6g}]")
     for ev in s["events"]:
-        click.echo(f"event:        t = {ev['t']:.4f} s: {ev['reason']}")
-    click.echo("config:")
-    click.echo(json.dumps(s["config"], indent=2, sort_keys=True))
+        _echo(f"event:        t = {ev['t']:.4f} s: {ev['reason']}")
+    _echo("config:")
+    _echo(json.dumps(s["config"], indent=2, sort_keys=True))
 
 
 @main.command()
@@ -510,5 +591,5 @@ def keys():
     """
     from fcls_cli.config import PRESETS, describe_keys
 
-    click.echo(describe_keys())
-    click.echo("presets: " + ", ".join(f"{k} ({p['doc']})" for k, p in PRESETS.items()))
+    _echo(describe_keys())
+    _echo("presets: " + ", ".join(f"{k} ({p['doc']})" for k, p in PRESETS.items()))

@@ -16,17 +16,15 @@ reported "not run" (an error if it was asked for by name), never a silent zero.
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import json
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from fcls_cli import interrupt
+from fcls_cli import interrupt, outputs, validate
 from fcls_cli import log as logmod
 from fcls_cli.compensators import COMPENSATORS
 from fcls_cli.config import (
@@ -50,7 +48,7 @@ from fcls_cli.references import (
     detect_period,
     integrate,
 )
-from fcls_cli.schema import apply_values
+from fcls_cli.schema import apply_values, shown
 
 DEFAULT_TRAIN_PERIODS = 150
 # how friction drift (disturbances.drift) acts while a learning compensator trains:
@@ -94,9 +92,11 @@ def parse_variant(spec):
     head, _, opts = text.partition(":")
     if "=" in head:
         label, head = head.split("=", 1)
+        if not label.strip():
+            raise UsageError(f"--compensator {shown(spec)}: empty label before '='")
     name = head.strip()
     if name not in COMPENSATORS:
-        raise UsageError(f"unknown compensator {name!r}; valid: {', '.join(COMPENSATORS)}")
+        raise UsageError(f"unknown compensator {shown(name)}; valid: {', '.join(COMPENSATORS)}")
     overrides = {}
     if opts:
         for item in opts.split(","):
@@ -106,7 +106,7 @@ def parse_variant(spec):
             overrides[k.strip()] = v.strip()
     label = (label or name).strip()
     if not label or any(c in label for c in "/\\\0") or label.startswith("."):
-        raise UsageError(f"--compensator {spec!r}: invalid label {label!r}")
+        raise UsageError(f"--compensator {shown(spec)}: invalid label {shown(label)}")
     return Variant(label, name, overrides)
 
 
@@ -482,6 +482,9 @@ def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
     ReplayOutcomes
     """
     log_path = Path(log_path)
+    n_logged = logmod.sample_count(log_path) if log_path.is_file() else None
+    if n_logged is not None:  # before the log is read: its size alone may be too much
+        validate.compensate_estimate(n_logged, 0)
     full = logmod.read_log(log_path)
     log, run_no, n_runs = select_run(full, run)
     explicit = bool(variants)
@@ -499,14 +502,13 @@ def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
     if train_drift not in TRAIN_DRIFT:
         raise UsageError(f"--train-drift {train_drift!r}: choose one of {', '.join(TRAIN_DRIFT)}")
     out_dir = Path(out_dir)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise UsageError(f"{out_dir}: exists and is not a directory")
-    if not out_dir.parent.is_dir():
-        raise UsageError(f"{out_dir}: parent directory {out_dir.parent} does not exist")
+    outputs.check_output_dir(out_dir)
     targets = {v.label: out_dir / f"{v.label}.h5" for v in variants}
-    for t in targets.values():
-        if t.exists() and not force:
-            raise UsageError(f"{t}: exists; use --force to overwrite")
+    if out_dir.is_dir():
+        outputs.plan(targets.values(), [log_path, params_file, weights], force, [out_dir])
+    else:  # created below: only the names can be checked now
+        for t in targets.values():
+            outputs.check_name_length(t, out_dir.parent)
     if open_loop:
         log.require(["v_ref", "x_m", "v_m", "u"], "by --open-loop")
     base = base_config(log, params_file, sets, require_pi=not open_loop)
@@ -527,6 +529,9 @@ def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
     base["replay"]["not_run"] = not_run
     notes = assumed_notes(base, log_path)
     learning = [v for v in variants if COMPENSATORS[v.name].family == "learning"]
+    n_train = (train_periods * ref_period * float(log.attrs["sample_rate_hz"])
+               if learning and ref_period and train_periods > 0 and not open_loop else 0)
+    validate.compensate_estimate(log.n, n_train)
     if learning:
         notes.append(f"reference period {ref_period:.6g} s ({period_from})" if ref_period
                      else f"no reference period: {no_period}")
@@ -570,8 +575,12 @@ def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
         trained[v.label] = (state, training, curve)
     parent = json.dumps({"path": str(log_path), "sha256": sha}, sort_keys=True)
     created = not out_dir.exists()
-    out_dir.mkdir(exist_ok=True)
-    done, pending = {}, []
+    try:
+        out_dir.mkdir(exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"{out_dir}: cannot create the directory ({exc.strerror})") from None
+    done = {}
+    tx = outputs.Transaction(force)
     # learning compensators first, so that the rest record any whose replay output is 0
     order = [v for v in learning if v.label in trained] + [v for v in variants
                                                             if v not in learning]
@@ -589,22 +598,16 @@ def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
             if training:
                 result.attrs["training"] = json.dumps(training, sort_keys=True,
                                                       default=_json_safe)
-            tmp = target.with_name(f".{target.name}.{os.getpid()}.part")
-            pending.append(tmp)
-            result.to_hdf5(tmp)
-            done[v.label] = (tmp, ReplayOutcome(v.label, v.name, target, training,
-                                                result.events, median_bump(result.metrics())))
+            logmod.write_log_staged(tx, result, target)
+            done[v.label] = ReplayOutcome(v.label, v.name, target, training, result.events,
+                                          median_bump(result.metrics()))
             del result
         interrupt.check()
-        outcomes = ReplayOutcomes([done[v.label][1] for v in variants if v.label in done],
+        outcomes = ReplayOutcomes([done[v.label] for v in variants if v.label in done],
                                   not_run, notes, ref.period)
-        for tmp, outcome in done.values():
-            os.replace(tmp, outcome.path)  # all or nothing under the final names
-        pending = []
+        tx.commit()  # all or nothing under the final names
     finally:
-        for tmp in pending:
-            with contextlib.suppress(FileNotFoundError):
-                tmp.unlink()
+        tx.discard()
         if created and not any(out_dir.iterdir()):
             out_dir.rmdir()
     return outcomes
