@@ -150,6 +150,20 @@ def test_fit_plant_stands_in_for_what_was_not_identified():
     assert isinstance(reason, str) and reason.startswith("J not identified") and said == ""
 
 
+def test_step4_counts_on_the_encoder_grid():
+    """5 counts of 2e-5 rad whose float span is 9.99999e-5 rad are 5 counts, not fewer."""
+    from fcls_cli.identify import steps
+
+    res = 2e-5
+    t = np.arange(4000) * 1e-3
+    counts = np.round(2.5 + 2.5 * np.sin(2 * np.pi * 0.5 * t))  # 0..5 counts
+    x = counts * res + 0.0123  # an offset: the span comes out as 9.99999999999994e-05
+    assert float(np.ptp(x)) < 5 * res  # the case: below 5 counts in floating point
+    u = 0.01 * np.sin(2 * np.pi * 0.5 * t)
+    r = steps.step4(t, u, x, np.zeros_like(t), 0.2, 1e-5, res, Fs=4e-3)
+    assert r.estimates["sigma0"].identified, r.estimates["sigma0"].reason
+
+
 def test_km_missing_and_experiment_count_are_usage_errors(tmp_path):
     run = F.rig_runs(F.RIG_LIKE, "gross_sliding", n_runs=1, seed=2)[0]
     csv, mp = tmp_path / "g.csv", tmp_path / "g.toml"
@@ -288,3 +302,17 @@ def test_servo_values_plausible_and_covered(tmp_path):
     for key, tol in (("J", 0.05), ("Fc_pos", 0.05), ("Fc_neg", 0.05), ("sigma2", 0.05),
                      ("Fs_pos", 0.05), ("Fs_neg", 0.05)):
         assert abs(_err(doc, key, getattr(t, key))) < tol, (key, _err(doc, key, getattr(t, key)))
+
+
+@pytest.mark.slow
+def test_assumed_vs_with_slipping_low_velocity_logs(tmp_path):
+    """--assume vs with low-velocity logs that have no steady sliding (a stick that slips
+    all the way): step 3 is skipped, not an error; Fs is matched at the assumed vs.
+    Measured (seed 1): Fs_pos +1.4 %, Fs_neg +1.4 %."""
+    t = F.RIG_LIKE.truth
+    logs = _import_set(tmp_path, F.RIG_LIKE, seed=1)
+    doc, out = _identify(tmp_path, logs, "--assume", f"vs={t.vs}")
+    assert "step 3 skipped: vs assumed" in out
+    for key in ("Fs_pos", "Fs_neg"):
+        assert abs(_err(doc, key, getattr(t, key))) < 0.03, (key, _err(doc, key, getattr(t, key)))
+    assert all("nrmse_x" in f for f in doc["fit"].values())

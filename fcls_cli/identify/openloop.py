@@ -188,11 +188,17 @@ class OpenLoopSlips:
 
 
 def fit_windows(e, plant, km, window_s=FIT_WINDOW_S):
-    """NRMSE of velocity of the plant driven by the logged u, restarted every window.
+    """NRMSE of the plant driven by the logged u, restarted every window and stuck state.
 
-    Each window starts from the smoothed logged state (position, velocity) with the
-    bristles at their steady state for that velocity (``g(v) sgn(v) / sigma0``), or
-    holding the torque if the stick is at rest. Returns ``(nrmse_v, windows)``.
+    A window starts every ``window_s`` and at the end of every stuck state (encoder
+    still; the logged torque came from a controller that reacted to the real motion,
+    so an open-loop slip is only comparable from the moment the real one started). A
+    window that starts stuck starts at rest with the bristles holding the logged torque;
+    any other from the smoothed logged state with the bristles at their steady state
+    for that velocity (``g(v) sgn(v) / sigma0``). Returns ``(nrmse_v, nrmse_x,
+    windows)``: velocity error over the logged velocity's RMS, and encoder-position
+    error over the logged position's range (the measure that means something on a log
+    that hardly moves: ramps, presliding).
     """
     s = e.log.signals
     dt = float(s["t"][1] - s["t"][0])
@@ -200,27 +206,32 @@ def fit_windows(e, plant, km, window_s=FIT_WINDOW_S):
     p = _pack(plant)
     lp = np.zeros(N_LOAD)
     w = max(10, int(round(window_s / dt)))
-    sim_v = np.empty(n)
+    x_m = np.asarray(s["x_m"], float)
+    held = stuck_mask(x_m, e.v, e.resolution, dt, trust_velocity=not e.noisy)
+    starts = sorted(set(range(0, n, w)) | {int(k) for k in np.flatnonzero(held[:-1] & ~held[1:])})
+    sim_v, sim_x = np.empty(n), np.empty(n)
     s0 = plant["sigma0"]
-    for k0 in range(0, n, w):
-        k1 = min(n, k0 + w)
-        v0 = float(e.v[k0])
-        if abs(v0) < 1e-9:
-            z0 = _z_at_rest(plant, km * s["u"][max(k0 - 1, 0)])
+    for i, k0 in enumerate(starts):
+        k1 = starts[i + 1] if i + 1 < len(starts) else n
+        if held[k0]:
+            v0, z0 = 0.0, _z_at_rest(plant, km * s["u"][max(k0 - 1, 0)])
+            x0 = float(x_m[k0])
         else:
+            v0, x0 = float(e.v[k0]), float(e.x[k0])
             d = "pos" if v0 > 0 else "neg"
             fc = plant.get(f"Fc_{d}") or plant["Fc"]
             fs = plant.get(f"Fs_{d}") or plant["Fs"]
             g = fc + (fs - fc) * math.exp(-(v0 / plant["vs"]) ** 2)
-            z0 = math.copysign(g / s0, v0)
-        st = np.array([float(e.x[k0]), v0, z0, 0.0])
+            z0 = math.copysign(g / s0, v0) if v0 != 0 else 0.0
+        st = np.array([x0, v0, z0, 0.0])
         sim = np.zeros((k1 - k0, 3))
         open_loop(p, np.ascontiguousarray(s["u"][k0:k1], dtype=float), dt, builtin_load, lp,
                   st, sim)
-        sim_v[k0:k1] = sim[:, 1]
-    ref = e.v
-    err = sim_v - ref
-    if not np.all(np.isfinite(err)):
-        return math.inf, int(math.ceil(n / w))
-    denom = float(np.sqrt(np.mean(ref ** 2))) or 1.0
-    return float(np.sqrt(np.mean(err ** 2)) / denom), int(math.ceil(n / w))
+        sim_x[k0:k1], sim_v[k0:k1] = sim[:, 0], sim[:, 1]
+    err_v, err_x = sim_v - e.v, sim_x - x_m
+    if not (np.all(np.isfinite(err_v)) and np.all(np.isfinite(err_x))):
+        return math.inf, math.inf, len(starts)
+    denom_v = float(np.sqrt(np.mean(e.v ** 2))) or 1.0
+    denom_x = float(np.ptp(x_m)) or max(e.resolution, 1e-9)
+    return (float(np.sqrt(np.mean(err_v ** 2)) / denom_v),
+            float(np.sqrt(np.mean(err_x ** 2)) / denom_x), len(starts))

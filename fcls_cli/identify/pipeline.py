@@ -755,8 +755,20 @@ def identify(paths, experiment=None, assume=None, options=None):
     s0 = bristle_stiffness()
     if r1 and s0 and val("Fc"):
         keep(run1(SETTLE_EFOLDS * val("Fc") / s0))  # again, past the bristles' settling
-    if r3:
+    if r3 and "vs" in assume:
+        result.steps.append(steps.StepResult(3, "vs from low-velocity motion", "skipped",
+                                             "vs assumed"))
+    elif r3:
         keep(run3())
+        plain3 = next((s for s in result.steps if s.step == 3), None)
+        if plain3 is not None and plain3.status == "failed":
+            # no steady sliding in these runs (a stick that slips all the way, a foreign
+            # controller): not bad input, the slips below may still give vs
+            keep(steps.StepResult(3, "vs from low-velocity motion", "ran", plain3.message,
+                                  estimates={"vs": steps.Estimate(
+                                      "vs", None, None, "rad/s", "step 3 (steady sliding)",
+                                      identified=False,
+                                      reason=f"no steady sliding: {plain3.message}")}))
     else:
         absent("cosine_position", 3)
     if have2 and r3 and "vs" in result.estimates and bristle_stiffness():
@@ -929,11 +941,14 @@ def validate(result, exps):
     for e in runs:
         base = experiment_config(e, p)
         if isinstance(base, str):
-            nrmse, wins = openloop.fit_windows(e, p, p["Km"])
+            nrmse, nrmse_x, wins = openloop.fit_windows(e, p, p["Km"])
             out[e.path] = {"nrmse_v": nrmse if math.isfinite(nrmse) else "diverged",
+                           "nrmse_x": nrmse_x if math.isfinite(nrmse_x) else "diverged",
                            "experiment": e.name,
                            "how": f"driven by the logged u, restarted from the logged state "
-                                  f"every {openloop.FIT_WINDOW_S:g} s ({wins} windows)"}
+                                  f"every {openloop.FIT_WINDOW_S:g} s and at the end of every "
+                                  f"stuck state ({wins} windows); nrmse_x: encoder position "
+                                  "error over the logged position's range"}
             continue
         sim = simulate(base)
         n = min(sim.n, e.log.n)

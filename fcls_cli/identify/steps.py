@@ -573,7 +573,8 @@ def step4(t, u, x_m, a, km, J, resolution, Fs=None, min_counts=5, rng=None, sour
     """
     rng = rng or np.random.default_rng(0)
     span = float(np.ptp(x_m))
-    if resolution > 0 and span < min_counts * resolution:
+    # counts on the encoder's grid: 5 counts of 2e-5 rad may come out as 9.99999e-5 rad
+    if resolution > 0 and round(span / resolution, 6) < min_counts:
         counts = span / resolution
         F = km * u - J * a
         rough = float(np.ptp(F)) / max(span, resolution)  # good to a count: for bands only
