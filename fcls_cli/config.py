@@ -244,7 +244,8 @@ class ConfigBuilder:
             if isinstance(why, dict) and any(k in why for k in missing):
                 keys = [k for k in missing if k in why]
                 hint = " (" + "; ".join(f"{k} was not identified: {why[k]}" for k in keys) + \
-                    f"; rerun fcls identify with --assume {keys[0]}=VALUE)"
+                    "; rerun fcls identify with " + " ".join(
+                        f"--assume {k}=VALUE" for k in keys if k != "sigma1") + ")"
             raise UsageError(f"{path}: [plant] is missing {', '.join(missing)}{hint}")
         apply_values("plant", self.cfg["plant"], values, PLANT, str(path))
         try:

@@ -885,6 +885,8 @@ def checks(p):
 
 def gain_hint(e, Fc, Fs, km):
     """What to change in a noisy-tacho ``cosine_position`` run whose gain is too high."""
+    if e.log.attrs.get("source") != "simulation":  # a rig's controller is not fcls's PI
+        return ""
     K = ((e.log.config or {}).get("controller") or {}).get("K")
     if not (isinstance(K, int | float) and Fs and Fc and Fs > Fc):
         return ""

@@ -478,6 +478,9 @@ def _fs_estimates(all_fs, per_dir, src, rows, band):
         if abs(fp - fn) > max(3 * dse, 0.02 * fs):
             est["Fs_pos"] = Estimate("Fs_pos", fp, sp, "N m", src + " (v > 0)")
             est["Fs_neg"] = Estimate("Fs_neg", fn, sn, "N m", src + " (v < 0)")
+        else:  # said, not silent: the two directions are one value here
+            est["Fs"].source += (f"; one value for both directions (v > 0: {fp:.4g}, v < 0: "
+                                 f"{fn:.4g} N m differ by less than 3 standard errors or 2 %)")
     return StepResult(2, "Fs from breakaway", "ran", estimates=est,
                       diagnostics={"ramps": rows, "band": band})
 
