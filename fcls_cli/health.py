@@ -17,7 +17,8 @@ compensator" statement. The checks and their thresholds (``HealthThresholds``):
 - **learning curve turns upward**: the training curve (largest bump per
   training period, smoothed by a running median of 5 periods) ends more than
   ``upturn`` (1.5) times above its minimum, reached before its last tenth.
-- **stick never moved**: ``max |v_m|`` stays below ``still`` (5 %) of ``max |v_ref|``
+- **stick never moved**: ``max |v|`` (the true velocity where logged, else ``v_m``)
+  stays below ``still`` (5 %) of ``max |v_ref|``
   (for example a PI whose integrator clip is below ``Fs/Km``).
 - **stopped**: the run stopped early (safeguard or divergence).
 """
@@ -185,12 +186,16 @@ def run_health(signals, traces, controller, t_eval, train_curve=None, events=(),
                              f"learning curve ends {ratio:.2f} x its minimum (period {k}) "
                              f"(limit {th.upturn:g} x)"))
     v_ref = np.asarray(signals["v_ref"], float)
-    v_m = np.asarray(signals["v_m"], float)
+    # the true velocity where the log has it: a tacho's noise or offset is not motion
+    name = "v" if "v" in signals else "v_m"
+    v = np.asarray(signals[name], float)
     if len(v_ref) and np.max(np.abs(v_ref)) > 0.0:
-        r = float(np.max(np.abs(v_m)) / np.max(np.abs(v_ref)))
-        out.append(Check("moved", r, th.still, r < th.still,
-                         f"the stick never moved: max |v_m| is {100 * r:.2g} % of max |v_ref| "
-                         f"(limit {100 * th.still:g} %)"))
+        r = float(np.max(np.abs(v)) / np.max(np.abs(v_ref)))
+        moved = r >= th.still
+        out.append(Check("moved", r, th.still, not moved,
+                         (f"the stick never moved: max |{name}| is {100 * r:.2g} % of max "
+                          f"|v_ref| (limit {100 * th.still:g} %)") if not moved else
+                         f"the stick moved: max |{name}| is {100 * r:.2g} % of max |v_ref|"))
     return out
 
 

@@ -57,6 +57,17 @@ def test_a_stick_that_never_moves_is_flagged(tmp_path):
     assert "the stick never moved" in (tmp_path / "r.html").read_text()
 
 
+@pytest.mark.parametrize("sensor", ["sensors.tacho_offset=1.5", "sensors.tacho_noise=0.4"])
+def test_a_still_stick_is_flagged_whatever_the_tacho_reads(tmp_path, sensor):
+    """The true velocity decides where the log has it: a tacho's offset or noise of 7.5 to
+    8.5 % of max |v_ref| (measured) is not motion."""
+    write(make_config("run.duration=8", "controller.K=1e-4", "controller.anti_windup=0.001",
+                      sensor), tmp_path / "still.h5", label="still")
+    rep = make_report([tmp_path / "still.h5"], tmp_path / "r.html")
+    (e,) = rep.scenarios[0].entries
+    assert e.flagged and any("never moved: max |v|" in f for f in e.flags), e.flags
+
+
 def test_lugre4_on_fcls2001_is_flagged_and_kept_out(health_logs, tmp_path):
     rep = make_report([health_logs], tmp_path / "r.html", csv_path=tmp_path / "r.csv",
                       generated_utc=STAMP)
@@ -277,6 +288,22 @@ def test_colours_fixed_per_compensator(health_logs, tmp_path):
     c2 = {e.label: e.color for e in two.scenarios[0].entries}
     assert c1["lugre4"] == c2["lugre4"] == COMPENSATOR_COLORS["lugre4"]
     assert len(set(c1.values())) == len(c1)
+
+
+def test_a_variant_keeps_its_colour_whatever_else_is_in_the_report(tmp_path):
+    for sub in ("a", "b"):
+        (tmp_path / sub).mkdir()
+    write(make_config("run.duration=6"), tmp_path / "a" / "none.h5")
+    write(make_config("run.duration=6", "compensator.tanh_gain=6", compensator="coulomb"),
+          tmp_path / "a" / "t6.h5", label="coulomb-t6")
+    write(make_config("run.duration=6", "compensator.tanh_gain=9", compensator="coulomb"),
+          tmp_path / "b" / "t9.h5", label="coulomb-t9")
+    one = make_report([tmp_path / "a"], tmp_path / "1.html")
+    two = make_report([tmp_path / "a" / "t6.h5", tmp_path / "b", tmp_path / "a" / "none.h5"],
+                      tmp_path / "2.html")
+    c1 = {e.label: e.color for e in one.scenarios[0].entries}
+    c2 = {e.label: e.color for e in two.scenarios[0].entries}
+    assert c1["coulomb-t6"] == c2["coulomb-t6"] and c1["none"] == c2["none"]
 
 
 def test_cells_units_and_quoted_command(health_logs, tmp_path, monkeypatch):

@@ -48,8 +48,9 @@ COMPENSATOR_COLORS = {
     "lugre4": "#d62728", "lugre4_robust": "#9467bd", "lfffc": "#ff7f0e", "lfffc2": "#e377c2",
 }
 VARIANT_COLORS = ("#17becf", "#bcbd22", "#7f7f7f", "#aec7e8", "#ffbb78", "#98df8a",
-                  "#ff9896", "#c5b0d5", "#c49c94", "#f7b6d2", "#dbdb8d", "#9edae5",
-                  "#393b79", "#637939", "#8c6d31", "#843c39", "#7b4173", "#3182bd")
+                  "#ff9896", "#c5b0d5", "#c49c94", "#dbdb8d", "#9edae5",
+                  "#393b79", "#637939", "#8c6d31", "#7b4173", "#3182bd")  # none near a
+# compensator's own colour (#843c39 and #f7b6d2 were too close to fixed's and lfffc2's)
 PLANT_KEYS = ("J", "Km", "Fc", "Fs", "vs", "sigma0", "sigma1", "sigma2", "Fc_pos", "Fc_neg",
               "Fs_pos", "Fs_neg", "vs_pos", "vs_neg", "sigma2_pos", "sigma2_neg", "model")
 
@@ -518,8 +519,8 @@ def build_report(paths, baseline="none", options=None, title="", command="",
             groups.append((key, desc, [entry]))
     scenarios = []
     for i, (key, desc, entries) in enumerate(groups, start=1):
+        _assign_colors(entries)  # from the labels as given: the same in every report
         _unique_labels(entries)
-        _assign_colors(entries)
         entries.sort(key=lambda e: 0 if baseline in (e.label, e.compensator) else 1)
         sc = Scenario(index=i, key=key[0], description=desc, entries=entries, baseline=baseline)
         for e in entries:
@@ -624,22 +625,18 @@ def rank(entries, options):
 
 
 def _assign_colors(entries):
-    """Each run's fixed colour (``COMPENSATOR_COLORS``; a variant's from its label)."""
-    used = set()
+    """Each run's fixed colour: a compensator's own (``COMPENSATOR_COLORS``), a variant's
+    from its label alone (CRC-32 into ``VARIANT_COLORS``).
+
+    Decision: a colour depends on nothing but the label, so a run has the same colour in
+    every report whatever else is in it; two variants may share a colour (the legend
+    and the table name them), never does a colour move to make room.
+    """
     for e in entries:
         if e.label in COMPENSATOR_COLORS:
             e.color = COMPENSATOR_COLORS[e.label]
-            used.add(e.color)
-    for e in entries:
-        if e.label in COMPENSATOR_COLORS:
-            continue
-        k = zlib.crc32(e.label.encode("utf-8")) % len(VARIANT_COLORS)
-        for step in range(len(VARIANT_COLORS)):
-            c = VARIANT_COLORS[(k + step) % len(VARIANT_COLORS)]
-            if c not in used:
-                break
-        e.color = c
-        used.add(c)
+        else:
+            e.color = VARIANT_COLORS[zlib.crc32(e.label.encode("utf-8")) % len(VARIANT_COLORS)]
 
 
 def _choose_zoom(sc, baseline):
