@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 OUT := out
 
 .DEFAULT_GOAL := help
-.PHONY: help venv demo sample-data thesis test test-slow bench lint format clean wheel
+.PHONY: help venv demo sample-data thesis test test-slow bench bench-short lint format clean wheel
 
 help: ## List the targets
 	@grep -hE '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
@@ -66,8 +66,11 @@ test: $(STAMP) ## Run the test suite (fast checks; under a few minutes)
 test-slow: $(STAMP) ## Run the slow checks (CI runs them after make test)
 	$(PY) -m pytest -q -m slow
 
-bench: $(STAMP) ## Speed and memory benchmark, as ratios against references run in the same process
+bench: $(STAMP) ## Speed and memory benchmark, PASS/FAIL per target; fails if any misses
 	$(PY) -m fcls_cli.bench
+
+bench-short: $(STAMP) ## The benchmark's short form (CI): fewer runs, noise margin on the targets
+	$(PY) -m fcls_cli.bench --short
 
 wheel: $(STAMP) ## Build the wheel into dist/
 	rm -rf build

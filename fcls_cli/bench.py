@@ -8,7 +8,12 @@ Measures (issue targets in brackets):
 3. each compensator's cost relative to the PI-only run [<= 1.5x];
 4. identify on the sample data [< 10 s] and on 40 rig-like logs of 3-12 s [< 60 s].
 
-Usage: ``python -m fcls_cli.bench [--runs N] [--json FILE]``.
+Each row is printed with PASS or FAIL against its target, then a summary line; the
+exit status is 1 when any row fails. ``--short`` (``make bench-short``, run by CI) is
+the same rows with fewer repeats, runs and logs (proportional targets) and a noise
+margin on the timing targets (``SHORT``, ``NOISE_MARGIN`` below).
+
+Usage: ``python -m fcls_cli.bench [--short] [--runs N] [--json FILE]``.
 """
 
 from __future__ import annotations
@@ -42,22 +47,32 @@ def _maxrss_mb(who):
     return resource.getrusage(who).ru_maxrss / 1024.0
 
 
-def bench_single():
-    """Default scenario: fast loop vs Radau and vs real time."""
+def bench_single(repeat=7, radau_seconds=None):
+    """Default scenario: fast loop vs Radau and vs real time.
+
+    ``radau_seconds``: run the Radau reference on the first that many seconds only
+    (the short form) and compare per simulated second; the fast loop always runs the
+    whole 20-s scenario.
+    """
     cfg = ConfigBuilder().build()
     simulate(cfg)  # warm (load the compiled kernels)
-    t_fast = _best(lambda: simulate(cfg), 7)
+    t_fast = _best(lambda: simulate(cfg), repeat)
     fast = simulate(cfg).signals
+    duration = cfg["run"]["duration"]
+    n = len(fast["t"])
+    m = n if radau_seconds is None else min(n, int(round(radau_seconds * n / duration)))
+    t, v_ref, v_m = fast["t"][:m], fast["v_ref"][:m], fast["v_m"][:m]
     t0 = time.perf_counter()
-    ref = closed_loop_radau(cfg, fast["v_ref"], rtol=1e-10)
+    ref = closed_loop_radau(cfg, v_ref, rtol=1e-10)
     t_ref = time.perf_counter() - t0
-    bumps = [r.bump for r in reversal_metrics(fast["t"], fast["v_ref"], ref["v"])]
-    bumps_fast = [r.bump for r in reversal_metrics(fast["t"], fast["v_ref"], fast["v_m"])]
+    bumps = [r.bump for r in reversal_metrics(t, v_ref, ref["v"])]
+    bumps_fast = [r.bump for r in reversal_metrics(t, v_ref, v_m)]
     bump = float(np.median(bumps))
-    worst = float(np.max(np.abs(fast["v_m"] - ref["v"])))
+    worst = float(np.max(np.abs(v_m - ref["v"])))
     return {
-        "fast_s": t_fast, "radau_s": t_ref, "speedup_vs_radau": t_ref / t_fast,
-        "realtime_factor": cfg["run"]["duration"] / t_fast,
+        "fast_s": t_fast, "radau_s": t_ref, "radau_samples": m,
+        "speedup_vs_radau": (t_ref / m) / (t_fast / n),
+        "realtime_factor": duration / t_fast,
         "worst_error_over_bump": worst / bump,
         "median_bump_rel_error": abs(float(np.median(bumps_fast)) - bump) / bump,
     }
@@ -78,19 +93,27 @@ def bench_batch(runs, workers):
             "median_bump_range": [float(min(bumps)), float(max(bumps))] if bumps else None}
 
 
-def bench_compensators():
-    """Cost of each compensator relative to the PI loop alone, default scenario."""
-    base_cfg = ConfigBuilder().build()
-    simulate(base_cfg)
-    t_none = _best(lambda: simulate(base_cfg), 7)
-    rows = {}
+def bench_compensators(repeat=7):
+    """Cost of each compensator relative to the PI loop alone, default scenario.
+
+    The runs are interleaved (PI alone, then each compensator, ``repeat`` rounds; the best
+    of each), so a change in the machine's load meets every one of them alike.
+    """
+    cfgs = {"PI alone": ConfigBuilder().build()}
     for name in COMPENSATORS:
         b = ConfigBuilder()
         b.compensator(name)
-        cfg = b.build()
-        simulate(cfg)
-        rows[name] = _best(lambda cfg=cfg: simulate(cfg), 5) / t_none
-    return {"none_s": t_none, "ratio_to_none": rows}
+        cfgs[name] = b.build()
+    for cfg in cfgs.values():
+        simulate(cfg)  # warm
+    best = dict.fromkeys(cfgs, float("inf"))
+    for _ in range(repeat):
+        for name, cfg in cfgs.items():
+            t0 = time.perf_counter()
+            simulate(cfg)
+            best[name] = min(best[name], time.perf_counter() - t0)
+    t_none = best.pop("PI alone")
+    return {"none_s": t_none, "ratio_to_none": {k: v / t_none for k, v in best.items()}}
 
 
 def bench_pipeline():
@@ -157,14 +180,14 @@ def rig_logs(directory, n=MANY_LOGS, span=MANY_SPAN):
     return paths
 
 
-def bench_identify_many():
+def bench_identify_many(n=MANY_LOGS):
     """identify on 40 rig-like logs of 3-12 s (issue #11's speed target)."""
     import tempfile
 
     from fcls_cli.identify.run import run_identify
 
     with tempfile.TemporaryDirectory() as tmp:
-        logs = rig_logs(tmp)
+        logs = rig_logs(tmp, n=n)
         run_identify(logs[:4], f"{tmp}/warm.toml")  # warm the compiled kernels
         t0 = time.perf_counter()
         result = run_identify(logs, f"{tmp}/p.toml")
@@ -173,43 +196,117 @@ def bench_identify_many():
             "identified": sorted(result.plant()), "not_identified": sorted(result.not_identified)}
 
 
+# The short form (``--short``, ``make bench-short``, run by CI): best of 5 instead of 7,
+# the Radau reference on the first 7 s, 300 batch runs, 10 of the 40 rig-like logs
+# (targets in proportion); every ratio is still measured against its reference in this
+# process. Targets on time get the noise margin (a time limit x 1.2, a speed-up / 1.2):
+# fewer repeats, and a smaller batch and identify whose fixed start-up costs weigh more,
+# are noisier than the full form. Accuracy and memory targets keep their values.
+SHORT = {"repeat": 5, "radau_seconds": 7.0, "runs": 300, "logs": 10}
+NOISE_MARGIN = {"full": 0.0, "short": 0.2}
+
+
+class Row:
+    """One benchmark figure and its target: ``value <= limit`` (``"max"``) or ``>=``."""
+
+    def __init__(self, name, value, kind, limit, fmt, timing=True):
+        self.name, self.value, self.kind, self.limit = name, value, kind, limit
+        self.fmt, self.timing = fmt, timing
+
+    def target(self, margin):
+        if not self.timing:
+            return self.limit
+        return self.limit * (1 + margin) if self.kind == "max" else self.limit / (1 + margin)
+
+    def passed(self, margin):
+        t = self.target(margin)
+        return self.value <= t if self.kind == "max" else self.value >= t
+
+    def line(self, margin):
+        op = "<=" if self.kind == "max" else ">="
+        t = self.target(margin)
+        shown = self.fmt.format(t)
+        if t != self.limit:
+            shown += f" ({self.fmt.format(self.limit)} with the {100 * margin:g} % margin)"
+        word = "PASS" if self.passed(margin) else "FAIL"
+        return f"{word}  {self.name:<52} {self.fmt.format(self.value):>12}  target {op} {shown}"
+
+    def as_dict(self, margin):
+        return {"name": self.name, "value": self.value, "kind": self.kind,
+                "limit": self.limit, "target": self.target(margin),
+                "passed": bool(self.passed(margin))}
+
+
+def rows_of(res, runs, logs):
+    """The benchmark rows, each with its target (issue targets; proportional ones scaled)."""
+    s, c, b = res["single"], res["compensators"], res["batch"]
+    rows = [
+        Row("default 20-s scenario, s", s["fast_s"], "max", 0.100, "{:.4f}"),
+        Row(f"speed-up vs Radau (first {s['radau_samples'] / 1000:g} s, per second)",
+            s["speedup_vs_radau"], "min", 100.0, "{:.0f}"),
+        Row("real-time factor", s["realtime_factor"], "min", 200.0, "{:.0f}"),
+        Row("worst |v_m - v_Radau| / reversal bump", s["worst_error_over_bump"], "max", 0.01,
+            "{:.4f}", timing=False),
+        Row("median reversal bump vs Radau, relative error", s["median_bump_rel_error"], "max",
+            0.005, "{:.5f}", timing=False),
+    ]
+    for name, ratio in c["ratio_to_none"].items():
+        rows.append(Row(f"compensator cost {name}, ratio to PI alone", ratio, "max", 1.5,
+                        "{:.2f}"))
+    rows += [
+        Row(f"batch: {runs} perturbed runs on {b['workers']} processes, s", b["elapsed_s"],
+            "max", 60.0 * runs / 1000, "{:.1f}"),
+        Row("batch: peak RSS main, MB", b["peak_rss_main_mb"], "max", 2048.0, "{:.0f}",
+            timing=False),
+        Row("batch: peak RSS largest worker, MB", b["peak_rss_worker_mb"], "max", 2048.0,
+            "{:.0f}", timing=False),
+    ]
+    if res.get("pipeline"):
+        p = res["pipeline"]
+        rows += [Row("identify on sample_data/ident_*.h5 (warm), s", p["identify_s"], "max",
+                     10.0, "{:.1f}"),
+                 Row("report on the demo replays, s", p["report_s"], "max", 15.0, "{:.1f}")]
+    m = res["identify_many"]
+    rows.append(Row(f"identify on {logs} rig-like logs of {MANY_SPAN[0]:g}-{MANY_SPAN[1]:g} s, s",
+                    m["identify_s"], "max", 60.0 * logs / MANY_LOGS, "{:.1f}"))
+    return rows
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="fcls-bench", description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=1000, help="runs in the batch benchmark")
+    ap.add_argument("--short", action="store_true",
+                    help="the short form (CI): fewer repeats, runs and logs, noise margin "
+                         f"{100 * NOISE_MARGIN['short']:g} %% on the timing targets")
+    ap.add_argument("--runs", type=int, help="runs in the batch benchmark (default 1000; "
+                    f"short {SHORT['runs']}); the target scales with it")
     ap.add_argument("--workers", type=int, default=2, help="processes for the batch")
     ap.add_argument("--json", help="also write the results to this file")
     args = ap.parse_args(argv)
-    res = {"single": bench_single()}
-    s = res["single"]
-    print(f"default 20-s scenario: {s['fast_s'] * 1000:.1f} ms; Radau reference "
-          f"{s['radau_s']:.1f} s -> {s['speedup_vs_radau']:.0f}x faster than Radau "
-          f"(target >= 100x), {s['realtime_factor']:.0f}x real time (target >= 200x); "
-          f"worst |v_m - v_Radau| = {100 * s['worst_error_over_bump']:.2f} % of the bump "
-          f"(<= 1 %), median bump off by {100 * s['median_bump_rel_error']:.3f} % (<= 0.5 %)")
-    res["compensators"] = bench_compensators()
-    c = res["compensators"]
-    print(f"compensator cost, ratio to PI alone ({c['none_s'] * 1000:.1f} ms; target <= 1.5):")
-    for name, ratio in c["ratio_to_none"].items():
-        print(f"  {name:<12} {ratio:.2f}")
-    res["batch"] = bench_batch(args.runs, args.workers)
-    b = res["batch"]
-    print(f"batch: {b['runs']} perturbed runs on {b['workers']} processes in "
-          f"{b['elapsed_s']:.1f} s (target < 60 s), {b['per_run_ms']:.1f} ms per run; peak RSS "
-          f"main {b['peak_rss_main_mb']:.0f} MB, largest worker {b['peak_rss_worker_mb']:.0f} MB "
-          f"(target < 2048 MB)")
+    form = "short" if args.short else "full"
+    margin = NOISE_MARGIN[form]
+    repeat = SHORT["repeat"] if args.short else 7
+    runs = args.runs or (SHORT["runs"] if args.short else 1000)
+    logs = SHORT["logs"] if args.short else MANY_LOGS
+    res = {"form": form, "noise_margin": margin}
+    res["single"] = bench_single(repeat, SHORT["radau_seconds"] if args.short else None)
+    res["compensators"] = bench_compensators(repeat)
+    res["batch"] = bench_batch(runs, args.workers)
     res["pipeline"] = bench_pipeline()
-    if res["pipeline"]:
-        p = res["pipeline"]
-        print(f"identify on sample_data/ident_*.h5: {p['identify_s']:.1f} s (target < 10 s); "
-              f"report on the demo replays: {p['report_s']:.1f} s (target < 15 s)")
-    res["identify_many"] = m = bench_identify_many()
-    print(f"identify on {m['logs']} rig-like logs of {MANY_SPAN[0]:g}-{MANY_SPAN[1]:g} s: "
-          f"{m['identify_s']:.1f} s (target < 60 s); not identified: "
-          f"{', '.join(m['not_identified']) or 'none'}")
+    res["identify_many"] = bench_identify_many(logs)
+    rows = rows_of(res, runs, logs)
+    s = res["single"]
+    print(f"make bench ({form} form; noise margin {100 * margin:g} % on timing targets): "
+          f"Radau reference {s['radau_s']:.1f} s for {s['radau_samples']} samples")
+    for row in rows:
+        print(row.line(margin))
+    failed = [r.name for r in rows if not r.passed(margin)]
+    print(f"bench: {len(rows) - len(failed)} of {len(rows)} rows pass"
+          + (f"; FAILED: {'; '.join(failed)}" if failed else ""))
+    res["rows"] = [r.as_dict(margin) for r in rows]
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(res, fh, indent=2)
-    return 0
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":
