@@ -1,10 +1,8 @@
-"""The command line through click's CliRunner (and a real process for signals)."""
+"""The command line through click's CliRunner (signals: test_interrupt.py)."""
 
 import os
-import signal
 import subprocess
 import sys
-import time
 
 import pytest
 from click.testing import CliRunner
@@ -113,22 +111,6 @@ def test_info_on_bad_files(tmp_path):
     assert r.exit_code == 1 and str(bad) in r.output and r.output.count("\n") == 1
     r = CliRunner().invoke(main, ["info", str(tmp_path / "none.h5")])
     assert r.exit_code == 1 and "no such file" in r.output
-
-
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_interrupted_simulation_leaves_no_file(tmp_path, sig):
-    out = tmp_path / "long.h5"
-    proc = subprocess.Popen([sys.executable, "-m", "fcls_cli", "simulate", "--duration", "3600",
-                             "-o", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            cwd=tmp_path)
-    time.sleep(3.0)
-    proc.send_signal(sig)
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode != 0
-    assert b"Traceback" not in err
-    assert list(tmp_path.iterdir()) == []  # no output, no stray temporary file
-    r = run("simulate", "--duration", "1", "-o", str(out))  # a rerun succeeds
-    assert r.exit_code == 0 and out.exists()
 
 
 def test_python_dash_m(tmp_path):

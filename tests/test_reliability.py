@@ -1,12 +1,10 @@
-"""Interrupted runs, parallel batches, long logs, results that are not crashes."""
+"""Parallel batches, long logs, results that are not crashes (interruptions: test_interrupt.py)."""
 
 import json
 import os
 import resource
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -14,55 +12,8 @@ from click.testing import CliRunner
 
 from fcls_cli.cli import main
 from fcls_cli.log import read_log
-from fcls_cli.loop import simulate
-from tests.conftest import make_config
 
 FCLS = [sys.executable, "-m", "fcls_cli"]
-
-
-def stray(directory):
-    """Temporary files the tool would have left (``.NAME.PID.tmp`` / ``.part``)."""
-    return [p for p in Path(directory).rglob(".*") if p.is_file()]
-
-
-@pytest.fixture(scope="module")
-def long_log(tmp_path_factory):
-    path = tmp_path_factory.mktemp("long") / "long.h5"
-    simulate(make_config("run.duration=600")).to_hdf5(path)
-    return path
-
-
-def interrupt(args, cwd, sig, after):
-    proc = subprocess.Popen(FCLS + args, cwd=cwd, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE)
-    time.sleep(after)
-    proc.send_signal(sig)
-    _, err = proc.communicate(timeout=120)
-    return proc.returncode, err.decode()
-
-
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_interrupted_compensate_and_report(long_log, tmp_path, sig):
-    rc, err = interrupt(["compensate", str(long_log), "-o", "rep"], tmp_path, sig, 4.0)
-    assert rc != 0 and "Traceback" not in err
-    assert not (tmp_path / "rep").exists() or not any((tmp_path / "rep").iterdir())
-    assert stray(tmp_path) == []
-    # a rerun succeeds; then interrupt a report over its replays
-    r = CliRunner().invoke(main, ["compensate", str(long_log), "-o", str(tmp_path / "rep"),
-                                  "--compensator", "coulomb", "--compensator", "fixed"])
-    assert r.exit_code == 0, r.output
-    many = tmp_path / "many"
-    many.mkdir()
-    for i in range(8):  # enough 600-s logs that the report is still working when signalled
-        (many / f"run{i}.h5").write_bytes(long_log.read_bytes())
-    rc, err = interrupt(["report", "rep", "many", "-o", "r.html", "--json", "m.json"],
-                        tmp_path, sig, 2.5)
-    assert rc != 0 and "Traceback" not in err
-    assert not (tmp_path / "r.html").exists() and not (tmp_path / "m.json").exists()
-    assert stray(tmp_path) == []
-    r = CliRunner().invoke(main, ["report", str(tmp_path / "rep"), "-o",
-                                  str(tmp_path / "r.html")])
-    assert r.exit_code == 0, r.output
 
 
 def test_make_j2_equals_serial(tmp_path):
