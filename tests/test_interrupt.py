@@ -110,7 +110,7 @@ def inputs(tmp_path_factory):
 
 
 def command(name, d):
-    """(arguments, the output to watch, every path the command may write)."""
+    """(arguments, every path the command writes), run in a fresh working directory."""
     return {
         "simulate": (["simulate", "--duration", "3", "-o", "s.h5"], ["s.h5"]),
         "compensate": (["compensate", d / "run.h5", "--compensator", "coulomb", "-o", "rep"],
