@@ -5,9 +5,10 @@
 - ``FCLS_TEST_WRITE_DELAY=S``: every write of a temporary output (``.NAME.PID.tmp``,
   through ``Path.write_text``/``write_bytes`` or an ``h5py.File`` opened for writing)
   pauses S seconds half-way (text: after the first half is on disk; HDF5: before the file
-  is closed, so it is not yet a valid file). Outputs whose write is too short to be
-  signalled reliably (the report's HTML, identify's TOML) stay on disk, half-written,
-  long enough for a test to see the temporary file and signal.
+  is closed, so it is not yet a valid file), first creating ``DIR/writing`` when
+  ``FCLS_TEST_WRITE_MARK=DIR`` is set, so that a test can signal inside the pause.
+  Outputs whose write is too short to be signalled reliably (the report's HTML,
+  identify's TOML) stay on disk, half-written, long enough for a test to signal.
 - ``FCLS_TEST_RENAME_DELAY=S`` with ``FCLS_TEST_RENAME_MARK=DIR``: every rename onto a
   final name (a target not starting with ".") first creates ``DIR/renaming`` and pauses
   S seconds, then renames (``FCLS_TEST_RENAME_AFTER=1``: renames first, then creates the
@@ -23,6 +24,7 @@ import sys
 import time
 
 WRITE_DELAY = float(os.environ.get("FCLS_TEST_WRITE_DELAY", "0"))
+WRITE_MARK = os.environ.get("FCLS_TEST_WRITE_MARK")
 RENAME_DELAY = float(os.environ.get("FCLS_TEST_RENAME_DELAY", "0"))
 RENAME_MARK = os.environ.get("FCLS_TEST_RENAME_MARK")
 RENAME_AFTER = os.environ.get("FCLS_TEST_RENAME_AFTER") == "1"
@@ -31,6 +33,12 @@ RENAME_AFTER = os.environ.get("FCLS_TEST_RENAME_AFTER") == "1"
 def _is_temp(path):
     name = os.path.basename(os.fspath(path))
     return name.startswith(".") and name.endswith(".tmp")
+
+
+def _pause_writing():
+    if WRITE_MARK:
+        pathlib.Path(WRITE_MARK, "writing").touch()
+    time.sleep(WRITE_DELAY)
 
 
 def install():
@@ -44,7 +52,7 @@ def install():
                 return original(self, data, *args, **kwargs)
             half = len(data) // 2
             original(self, data[:half], *args, **kwargs)
-            time.sleep(WRITE_DELAY)
+            _pause_writing()
             return original(self, data, *args, **kwargs)
 
         pathlib.Path.write_text = lambda self, data, *a, **k: slow_write(
@@ -57,7 +65,7 @@ def install():
         def slow_exit(self, *exc):
             if exc[0] is None and self.mode == "r+" and _is_temp(self.filename):
                 try:
-                    time.sleep(WRITE_DELAY)
+                    _pause_writing()
                 except BaseException as err:  # the signal: close as the with-block would
                     exit_(self, type(err), err, err.__traceback__)
                     raise
