@@ -10,7 +10,8 @@ Measures (issue targets in brackets):
 
 Each row is printed with PASS or FAIL against its target, then a summary line; the
 exit status is 1 when any row fails. ``--short`` (``make bench-short``, run by CI) is
-the same rows with fewer repeats, runs and logs (proportional targets) and a noise
+the same rows with fewer repeats, a shorter Radau run and a smaller batch (its target in
+proportion) and a noise
 margin on the timing targets (``SHORT``, ``NOISE_MARGIN`` below).
 
 Usage: ``python -m fcls_cli.bench [--short] [--runs N] [--json FILE]``.
@@ -197,12 +198,15 @@ def bench_identify_many(n=MANY_LOGS):
 
 
 # The short form (``--short``, ``make bench-short``, run by CI): best of 5 instead of 7,
-# the Radau reference on the first 7 s, 300 batch runs, 10 of the 40 rig-like logs
-# (targets in proportion); every ratio is still measured against its reference in this
-# process. Targets on time get the noise margin (a time limit x 1.2, a speed-up / 1.2):
-# fewer repeats, and a smaller batch and identify whose fixed start-up costs weigh more,
-# are noisier than the full form. Accuracy and memory targets keep their values.
-SHORT = {"repeat": 5, "radau_seconds": 7.0, "runs": 300, "logs": 10}
+# the Radau reference on the first 7 s, 300 batch runs (target in proportion); every
+# ratio is still measured against its reference in this process. The identify row keeps
+# its 40 logs: its time hardly depends on their number (measured under the same load:
+# 16.7 s for 40 logs, 17.3 s for 10), so a proportional target for fewer would be wrong,
+# and simulating the logs takes about a second. Targets on time get the noise margin (a
+# time limit x 1.2, a speed-up / 1.2): fewer repeats and a smaller batch, whose fixed
+# start-up cost weighs more, are noisier than the full form. Accuracy and memory targets
+# keep their values.
+SHORT = {"repeat": 5, "radau_seconds": 7.0, "runs": 300, "logs": MANY_LOGS}
 NOISE_MARGIN = {"full": 0.0, "short": 0.2}
 
 
@@ -275,7 +279,7 @@ def rows_of(res, runs, logs):
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="fcls-bench", description=__doc__.splitlines()[0])
     ap.add_argument("--short", action="store_true",
-                    help="the short form (CI): fewer repeats, runs and logs, noise margin "
+                    help="the short form (CI): fewer repeats, a smaller batch, noise margin "
                          f"{100 * NOISE_MARGIN['short']:g} %% on the timing targets")
     ap.add_argument("--runs", type=int, help="runs in the batch benchmark (default 1000; "
                     f"short {SHORT['runs']}); the target scales with it")

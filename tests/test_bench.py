@@ -77,11 +77,11 @@ def test_a_missed_target_fails_the_bench(monkeypatch, capsys, change, row):
 
 def test_short_form_margin_and_proportional_targets(monkeypatch, capsys):
     calls = patched(monkeypatch, single__realtime_factor=170.0,  # within 200 / 1.2
-                    identify_many__identify_s=17.0)  # 10 logs: 15 s x 1.2
+                    identify_many__identify_s=70.0)  # 60 s x 1.2
     assert bench.main(["--short"]) == 0
     out = capsys.readouterr().out
-    assert "identify on 10 rig-like logs" in out and "batch: 300 perturbed runs" in out
-    assert calls["single"] == (5, 7.0) and calls["identify_many"] == (10,)
+    assert "identify on 40 rig-like logs" in out and "batch: 300 perturbed runs" in out
+    assert calls["single"] == (5, 7.0) and calls["identify_many"] == (40,)
     patched(monkeypatch, single__realtime_factor=160.0)  # below 200 / 1.2
     assert bench.main(["--short"]) == 1
     # an accuracy target gets no margin
