@@ -11,8 +11,7 @@ Measures (issue targets in brackets):
 Each row is printed with PASS or FAIL against its target, then a summary line; the
 exit status is 1 when any row fails. ``--short`` (``make bench-short``, run by CI) is
 the same rows with fewer repeats, a shorter Radau run and a smaller batch (its target in
-proportion) and a noise
-margin on the timing targets (``SHORT``, ``NOISE_MARGIN`` below).
+proportion), and a noise margin on the timing targets (``SHORT``, ``NOISE_MARGIN``).
 
 Usage: ``python -m fcls_cli.bench [--short] [--runs N] [--json FILE]``.
 """
