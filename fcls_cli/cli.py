@@ -538,6 +538,70 @@ def import_(v, files, out, columns, mapping, calibration, sets, rate, experiment
                  f"{f' in {runs} runs' if runs > 1 else ''}, signals {', '.join(log.signals)}")
 
 
+EPILOG_SWEEP = """\b
+Examples:
+  fcls sweep study.toml -o study/
+  fcls sweep -o tanh/ --compensator coulomb --grid compensator.tanh_gain=10,100,1000 \\
+      --grid compensator.margin=0,2,4
+  fcls sweep -o robust/ --compensator lugre1 --compensator coulomb --plants 200 \\
+      --params params.toml --scheduler tcp://127.0.0.1:8786
+Run again with the same spec and -o to resume: finished points are skipped.
+"""
+
+
+@main.command(epilog=EPILOG_SWEEP)
+@verbosity_options
+@click.argument("spec_file", required=False, type=click.Path(dir_okay=False))
+@click.option("-o", "--output", "study", required=True, type=click.Path(file_okay=False),
+              help="Study directory: results.csv, results.h5, report.html, spec.json, journal.")
+@click.option("--compensator", "compensators", multiple=True,
+              metavar="[LABEL=]NAME[:KEY=VALUE,...]", help="Compensator (repeatable).")
+@click.option("--grid", "grid", multiple=True, metavar="KEY=V1,V2,...",
+              help="Swept key and its values (repeatable; SECTION.KEY of `fcls keys`).")
+@click.option("--range", "ranges", multiple=True, metavar="KEY=LO:HI:N[:log]",
+              help="Swept key over N values from LO to HI (repeatable).")
+@click.option("--random", "random_n", type=int, default=None, metavar="N",
+              help="N random settings of the swept keys instead of the grid.")
+@click.option("--plants", type=int, default=None, metavar="N",
+              help="Monte Carlo over N plants drawn from --params' uncertainties.")
+@click.option("--params", "params_file", type=click.Path(dir_okay=False),
+              help="Identified PARAMS.toml (fcls identify): the plant and its uncertainties.")
+@click.option("--set", "sets", multiple=True, metavar="SECTION.KEY=VALUE",
+              help="A run key of every point (repeatable).")
+@click.option("--seed", type=int, default=None, help="The study's seed (default 0).")
+@click.option("--quantile", type=float, default=None, metavar="Q",
+              help="Robust rule: best Q-quantile of the factor (default 0: worst case).")
+@click.option("--workers", type=int, default=None, metavar="N",
+              help="Local worker processes (default: the number of CPUs).")
+@click.option("--scheduler", default=None, metavar="tcp://HOST:PORT|local:N",
+              help="Run on a Dask distributed scheduler (local:N starts a LocalCluster).")
+@click.option("--force", is_flag=True, help="Start over in a directory holding another study.")
+@click.pass_obj
+def sweep(v, spec_file, study, compensators, grid, ranges, random_n, plants, params_file, sets,
+          seed, quantile, workers, scheduler, force):
+    """Run a study: many simulations reduced to a results table and a report.
+
+    Each point is a compensator with a setting of the swept keys, on a scenario and a
+    plant (drawn with --plants), against its PI-only run.
+    """
+    from fcls_cli.sweep import run as sweeprun
+    from fcls_cli.sweep.spec import load_spec
+
+    if workers is not None and workers < 1:
+        raise CommandError("--workers must be >= 1", 2)
+    if workers is not None and scheduler:
+        raise CommandError("--workers and --scheduler: give one (Dask's workers are its own)", 2)
+    spec = load_spec(spec_file, grid, ranges, random_n, plants, params_file, compensators, seed,
+                     sets, quantile)
+    with _outputs(v, force):
+        outcome = sweeprun.run_sweep(spec, study, workers, scheduler, force, quiet=v.level < 0,
+                                     spec_path=spec_file,
+                                     fcls_command=shlex.join(["fcls", *sys.argv[1:]]))
+    v.result(f"swept {outcome.total} points on {outcome.executor}: {outcome.ran} run, "
+             f"{outcome.skipped} already done, {outcome.failed} failed, {outcome.seconds:.1f} s")
+    v.result(f"report: {outcome.report}")
+
+
 @main.command()
 @verbosity_options
 @click.argument("log", type=click.Path(dir_okay=True))
