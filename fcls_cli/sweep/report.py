@@ -217,7 +217,7 @@ def fig_distribution(table, rows, keys):
              not r["error"] and _settings_text(r, keys) == c["settings"]]
         data.append(f)
     fig, ax = plt.subplots(figsize=(6.4, 0.5 + 0.45 * max(2, len(shown))))
-    ax.boxplot(data, vert=False, whis=(0, 100))
+    ax.boxplot(data, orientation="horizontal", whis=(0, 100))
     rng = np.random.default_rng(0)
     for i, f in enumerate(data):
         ax.plot(f, i + 1 + rng.uniform(-0.15, 0.15, len(f)), ".", ms=2, alpha=0.5)
