@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 OUT := out
 
 .DEFAULT_GOAL := help
-.PHONY: help venv demo sample-data thesis test test-slow bench lint format clean wheel
+.PHONY: help venv demo sample-data thesis study test test-slow bench lint format clean wheel
 
 help: ## List the targets
 	@grep -hE '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
@@ -59,6 +59,17 @@ thesis: $(STAMP) ## The thesis's comparison in two reports: ideal simulation and
 	  --title "Thesis chapter 4: rig-like plant (turnaround, sensors, per-direction friction, drift)" \
 	  -o $(THESIS)/rig.html
 	@echo "reports: $(abspath $(THESIS)/simulation.html) $(abspath $(THESIS)/rig.html)"
+
+STUDY := $(OUT)/study
+
+$(STUDY)/params.toml: $(STAMP) $(wildcard sample_data/ident_*.h5)
+	@mkdir -p $(STUDY)
+	$(FCLS) identify sample_data/ident_*.h5 -o $@ --force
+
+study: $(STUDY)/params.toml ## Example studies: coulomb tanh gain x margin; lugre1 vs coulomb over 200 identified plants
+	$(FCLS) sweep docs/studies/tanh_margin.toml -o $(STUDY)/tanh_margin --force
+	$(FCLS) sweep docs/studies/robust.toml --params $(STUDY)/params.toml -o $(STUDY)/robust --force
+	@echo "reports: $(abspath $(STUDY)/tanh_margin/report.html) $(abspath $(STUDY)/robust/report.html)"
 
 test: $(STAMP) ## Run the test suite (fast checks; under a few minutes)
 	$(PY) -m pytest -q

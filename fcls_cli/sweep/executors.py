@@ -29,7 +29,8 @@ class LocalExecutor:
     """A pool of ``workers`` processes (restarted if one of them is lost)."""
 
     kind = "local"
-    lost_errors = (BrokenProcessPool,)
+    lost_errors = (BrokenProcessPool,)  # a worker process died: the pool is restarted
+    point_errors = ()
 
     def __init__(self, workers=None):
         self.workers = int(workers or os.cpu_count() or 1)
@@ -73,8 +74,8 @@ class DaskExecutor:
         except ImportError:
             raise UsageError("--scheduler needs Dask's distributed: pip install 'fcls[dask]'") \
                 from None
-        self.lost_errors = ()
-        self.killed = KilledWorker
+        self.lost_errors = ()  # the scheduler itself reschedules a lost worker's points
+        self.point_errors = (KilledWorker,)  # a point that killed workers repeatedly
         self.cluster = None
         self.address = address
         m = SCHEDULER_RE.match(address)
@@ -93,6 +94,7 @@ class DaskExecutor:
         except OSError as exc:
             raise UsageError(f"--scheduler {address}: cannot connect ({exc})") from None
         self.executor = self.client.get_executor(pure=False)
+        self.workers = max(1, len(self.client.scheduler_info().get("workers", {})))
 
     def submit(self, fn, arg):
         return self.executor.submit(fn, arg)

@@ -13,7 +13,6 @@ journal is refused unless ``--force`` (which starts over).
 from __future__ import annotations
 
 import json
-import math
 import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, wait
@@ -22,7 +21,7 @@ from pathlib import Path
 
 from fcls_cli import interrupt, outputs
 from fcls_cli.compensators import COMPENSATORS
-from fcls_cli.errors import UsageError
+from fcls_cli.errors import DataError, UsageError
 from fcls_cli.schema import by_name
 from fcls_cli.sweep import plants as plantmod
 from fcls_cli.sweep import store
@@ -220,7 +219,7 @@ def _drive(ex, points, groups, done, journal, progress):
             waiting_groups.append(g)
     waiting_groups.reverse()
     ready.reverse()
-    limit = INFLIGHT_PER_WORKER * max(getattr(ex, "workers", 2), 2)
+    limit = INFLIGHT_PER_WORKER * max(ex.workers, 2)
     inflight = {}
     attempts = {}
 
@@ -255,10 +254,13 @@ def _drive(ex, points, groups, done, journal, progress):
                     ready.append(i)
                     continue
                 index, row, bumps = i, _lost_row(f"its worker was lost {MAX_ATTEMPTS} times"), None
-            except Exception as exc:  # Dask's KilledWorker and the like: the point's error
-                if isinstance(exc, KeyboardInterrupt):
-                    raise
+            except ex.point_errors as exc:  # Dask's KilledWorker: the point's own error
                 index, row, bumps = i, _lost_row(f"{type(exc).__name__}: {exc}"), None
+            except Exception as exc:  # the executor failed (a lost scheduler): stop, resumable
+                first = str(exc).splitlines()[0] if str(exc) else ""
+                raise DataError(f"the executor failed ({type(exc).__name__}: {first}); "
+                                f"{len(done)} points are saved: run the same command again "
+                                "to resume") from None
             journal.append(index, row, bumps)
             done[index] = {"row": row, "bumps": bumps}
             if index == baseline_of[group_of[index]]:
@@ -276,7 +278,3 @@ def _lost_row(text):
     from fcls_cli.sweep.worker import empty_row
 
     return empty_row(text[:400])
-
-
-def finite(x):
-    return x is not None and isinstance(x, int | float) and math.isfinite(x)
