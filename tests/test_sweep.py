@@ -205,8 +205,9 @@ def test_interrupted_and_resumed_sweep_gives_the_same_table(tmp_path, spec_file,
     journal = study / store.JOURNAL
     _wait_lines(journal, 6, proc)
     proc.send_signal(signal.SIGINT)  # Ctrl-C
-    proc.communicate(timeout=120)
+    _, err = proc.communicate(timeout=120)
     assert proc.returncode != 0
+    assert "sweep interrupted" in err and "run the same command again to resume" in err
     n_done = journal.read_bytes().count(b"\n")
     assert 6 <= n_done < N_POINTS
     assert not (study / "results.csv").exists()
@@ -234,7 +235,7 @@ def test_dask_cluster_with_a_worker_killed_gives_the_local_table(tmp_path, spec_
     pytest.importorskip("distributed")
     port = _free_port()
     address = f"tcp://127.0.0.1:{port}"
-    env = _env()
+    env = dict(_env(), DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED="False")
     procs = []
     try:
         procs.append(subprocess.Popen(

@@ -60,15 +60,18 @@ class DaskExecutor:
     """A Dask distributed client: ``tcp://HOST:PORT`` of a running scheduler, or
     ``local:N`` (a LocalCluster of N single-threaded worker processes, started here).
 
-    A lost worker's points are run again by the scheduler on the others (Dask's own
-    rescheduling); a point that kills workers repeatedly ends as Dask's ``KilledWorker``
-    and is recorded as that point's error.
+    Workers of a running scheduler are the user's: start them with
+    ``DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False`` (Dask's profiler otherwise costs
+    about 20 % of the rate). A lost worker's points are run again by the scheduler on the
+    others (Dask's own rescheduling); a point that kills workers repeatedly ends as
+    Dask's ``KilledWorker`` and is recorded as that point's error.
     """
 
     kind = "dask"
 
     def __init__(self, address):
         try:
+            import dask
             from distributed import Client, LocalCluster
             from distributed.scheduler import KilledWorker
         except ImportError:
@@ -86,8 +89,12 @@ class DaskExecutor:
                 n = int(m.group(2))
                 if n < 1:
                     raise UsageError("--scheduler local:N: N must be >= 1")
-                self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                            dashboard_address=None)
+                # the workers' statistical profiler samples every thread every 10 ms:
+                # off, it costs about 20 % of the points' rate (python -m
+                # fcls_cli.sweep.bench)
+                with dask.config.set({"distributed.worker.profile.enabled": False}):
+                    self.cluster = LocalCluster(n_workers=n, threads_per_worker=1,
+                                                processes=True, dashboard_address=":0")
                 self.client = Client(self.cluster)
             else:
                 self.client = Client(address, timeout=20)
@@ -112,8 +119,8 @@ class DaskExecutor:
 
     def describe(self):
         n = len(self.client.scheduler_info().get("workers", {}))
-        where = "a local Dask cluster" if self.cluster is not None else self.address
-        return f"Dask on {where} ({n} worker{'s' if n != 1 else ''})"
+        where = "a local Dask cluster" if self.cluster is not None else f"Dask on {self.address}"
+        return f"{where} ({n} worker{'s' if n != 1 else ''})"
 
 
 def make_executor(workers=None, scheduler=None):

@@ -61,6 +61,7 @@ class Progress:
         self.last_line = self.t0
         self.last_tenth = already * 10 // max(total, 1)
         self.width = width
+        self.finished = False
 
     def text(self, done):
         new = done - self.already
@@ -88,9 +89,10 @@ class Progress:
             self.stream.flush()
 
     def finish(self):
-        if self.tty and not self.quiet:
+        if self.tty and not self.quiet and not self.finished:
             self.stream.write("\n")
             self.stream.flush()
+        self.finished = True
 
 
 def prepare(spec):
@@ -159,8 +161,11 @@ def plan_study(study, spec, spec_path, force):
 
 
 def run_sweep(spec, study, workers=None, scheduler=None, force=False, quiet=False,
-              spec_path=None, stream=None, fcls_command="fcls sweep"):
+              spec_path=None, stream=None, fcls_command="fcls sweep", executor=None):
     """Run (or resume) a study; write its table, HDF5 file and report.
+
+    ``executor``: an executor of :mod:`fcls_cli.sweep.executors` to use (and leave open)
+    instead of one made from ``workers`` / ``scheduler``.
 
     Returns
     -------
@@ -182,13 +187,21 @@ def run_sweep(spec, study, workers=None, scheduler=None, force=False, quiet=Fals
     skipped = len(done)
     t0 = time.monotonic()
     progress = Progress(len(points), skipped, quiet, stream)
-    ex = make_executor(workers, scheduler)
+    ex = executor or make_executor(workers, scheduler)
     describe = ex.describe()
     try:
         _drive(ex, points, groups, done, journal, progress)
+    except KeyboardInterrupt:
+        progress.finish()
+        if not quiet:
+            (stream or sys.stderr).write(
+                f"sweep interrupted: {len(done)} of {len(points)} points saved in "
+                f"{journal.path}; run the same command again to resume\n")
+        raise
     finally:
         progress.finish()
-        ex.close(wait=False)
+        if executor is None:
+            ex.close(wait=False)
     seconds = time.monotonic() - t0
     commands = {p.index: command(p.args, f"point-{p.index}.h5") for p in points}
     cols, rows = store.table_rows(spec, points, done, commands)
