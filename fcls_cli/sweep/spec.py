@@ -220,7 +220,7 @@ def load_spec(path=None, grid=(), ranges=(), random=None, plants=None, params=No
         if not isinstance(p, str):
             raise UsageError(f"{where}: params must be a path, got {shown(p)}")
         q = Path(p)
-        return str(q if q.is_absolute() else root / q)
+        return str((q if q.is_absolute() else root / q).absolute())
 
     if "seed" in doc:
         spec.seed = _num(f"{where}: seed", doc["seed"], 0, integer=True)
@@ -280,7 +280,7 @@ def load_spec(path=None, grid=(), ranges=(), random=None, plants=None, params=No
     if plants is not None:
         spec.plants = _num("--plants", plants, 0, integer=True)
     if params is not None:
-        spec.plant_params = str(params)
+        spec.plant_params = str(Path(params).absolute())
     if seed is not None:
         spec.seed = _num("--seed", seed, 0, integer=True)
     if quantile is not None:
