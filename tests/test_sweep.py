@@ -6,6 +6,7 @@ import json
 import math
 import os
 import shlex
+import shutil
 import signal
 import socket
 import subprocess
@@ -297,3 +298,75 @@ def test_plants_study_and_robust_choice(tmp_path):
     assert all("--set compensator.Fc=0.0020388" in r["command"] for r in lugre)
     html = (tmp_path / "mc" / "report.html").read_text()
     assert "Distribution over the plant draws" in html and "4 plant draws" in html
+
+
+def _chromium():
+    for name in ("chromium", "chromium-browser"):
+        path = shutil.which(name)
+        if path and shutil.which("chromedriver"):
+            return path
+    return None
+
+
+@pytest.mark.skipif(_chromium() is None and not os.environ.get("FCLS_REQUIRE_BROWSER"),
+                    reason="needs Debian's chromium and chromium-driver (.ci/run installs them)")
+def test_study_report_in_a_real_browser(reference, tmp_path):
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    opts = webdriver.ChromeOptions()
+    for arg in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+                "--disable-background-networking", "--disable-component-update",
+                "--disable-sync", "--no-first-run", "--disable-quic"):
+        opts.add_argument(arg)
+    opts.binary_location = _chromium()
+    opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    driver = webdriver.Chrome(service=Service(shutil.which("chromedriver")), options=opts)
+    try:
+        driver.set_window_size(900, 1000)
+        driver.get((reference / "report.html").resolve().as_uri())
+        driver.save_screenshot(str(tmp_path / "study.png"))
+        widths = driver.execute_script(
+            "return Array.from(document.images).map(i => i.complete ? i.naturalWidth : 0)")
+        page = driver.execute_script("return document.documentElement.clientWidth")
+        scroll = driver.execute_script("return document.documentElement.scrollWidth")
+        chosen = driver.execute_script(
+            "const c = document.querySelector('.choice'); return c ? c.innerText : ''")
+        errors = [e for e in driver.get_log("browser") if e["level"] in ("SEVERE", "ERROR")]
+    finally:
+        driver.quit()
+    assert not errors, errors
+    assert len(widths) >= 4 and all(w > 0 for w in widths)  # 4 keys' figures, 2 heatmaps
+    assert scroll <= page + 0.5
+    assert chosen.startswith("Chosen: ")
+
+
+def test_scenarios_and_the_robust_rule(tmp_path):
+    spec_path = tmp_path / "sc.toml"
+    spec_path.write_text(
+        'compensators = ["coulomb"]\nquantile = 0.25\n[grid]\n"compensator.margin" = [0.0, 4.0]\n'
+        '[[scenario]]\nname = "sim"\n[[scenario]]\nname = "rig"\nreference = "turnaround"\n'
+        'set = ["sensors.tacho_noise=0.05"]\n')
+    spec = load_spec(spec_path)
+    points, groups = generate_points(spec)
+    assert len(groups) == 2 and len(points) == 2 * 3
+    rig = [p for p in points if p.scenario == "rig"]
+    assert all(p.args["reference"] == "turnaround" and "sensors.tacho_noise=0.05"
+               in p.args["sets"] for p in rig)
+    from fcls_cli.sweep.report import robust_choice
+
+    def row(label, margin, factor, flagged=False, error=""):
+        return {"label": label, "compensator": "coulomb", "compensator.margin": margin,
+                "factor": factor, "flagged": flagged, "error": error}
+
+    rows = [row("a", 0.0, f) for f in (1.0, 5.0, 5.0, 5.0)] + \
+        [row("a", 4.0, f) for f in (3.0, 3.0, 3.0, 3.0)] + \
+        [row("b", 0.0, f, flagged=(f == 9.0)) for f in (9.0, 9.0, 9.0, 9.0)]
+    rc = robust_choice(spec, rows)
+    # 25 % quantile: a/0 -> 4.0, a/4 -> 3.0; b is flagged: not eligible
+    assert rc["best"]["label"] == "a" and rc["best"]["settings"] == "compensator.margin = 0"
+    assert rc["best"]["stat"] == pytest.approx(4.0)
+    assert "25 % quantile" in rc["rule"] and "2 scenarios" in rc["rule"]
+    assert [c["eligible"] for c in rc["table"]] == [True, True, False]
+    spec.quantile = 0.0
+    assert robust_choice(spec, rows)["best"]["settings"] == "compensator.margin = 4"
