@@ -117,6 +117,9 @@ def test_spec_parsing_and_points(tmp_path, spec_file):
     with pytest.raises(UsageError, match="plant.J"):
         run_sweep(load_spec(bad), tmp_path / "s", workers=1, quiet=True)
     assert not (tmp_path / "s").exists()  # refused before any work
+    with pytest.raises(UsageError, match="tcp://HOST:PORT"):
+        run_sweep(load_spec(spec_file), tmp_path / "s", scheduler="foo", quiet=True)
+    assert not (tmp_path / "s").exists()
 
 
 def test_plant_draws(tmp_path):

@@ -176,18 +176,23 @@ def run_sweep(spec, study, workers=None, scheduler=None, force=False, quiet=Fals
     study = Path(study)
     points, groups, draws = prepare(spec)
     journal, same = plan_study(study, spec, spec_path, force)
-    study.mkdir(exist_ok=True)
-    if not same:
-        journal.remove()  # --force over another spec's study, or a new study
-        outputs.write_files({study / "spec.json": json.dumps(
-            {"spec": json.loads(spec.to_json()), "command": fcls_command,
-             "points": len(points)}, indent=1, sort_keys=True) + "\n"}, force=True)
-    done = journal.read()
+    ex = executor or make_executor(workers, scheduler)  # a bad address: nothing written
+    try:
+        study.mkdir(exist_ok=True)
+        if not same:
+            journal.remove()  # --force over another spec's study, or a new study
+            outputs.write_files({study / "spec.json": json.dumps(
+                {"spec": json.loads(spec.to_json()), "command": fcls_command,
+                 "points": len(points)}, indent=1, sort_keys=True) + "\n"}, force=True)
+        done = journal.read()
+    except BaseException:
+        if executor is None:
+            ex.close(wait=False)
+        raise
     done = {k: v for k, v in done.items() if k < len(points)}
     skipped = len(done)
     t0 = time.monotonic()
     progress = Progress(len(points), skipped, quiet, stream)
-    ex = executor or make_executor(workers, scheduler)
     describe = ex.describe()
     try:
         _drive(ex, points, groups, done, journal, progress)
