@@ -37,7 +37,6 @@ others). The spec names no files but ``params``; they are read relative to the s
 
 from __future__ import annotations
 
-import copy
 import itertools
 import json
 import math
@@ -480,9 +479,3 @@ def generate_points(spec, plant_draws=None, nominal=None):
                 group += 1
     return points, groups
 
-
-def with_overrides(args, extra_sets):
-    """A copy of a point's build arguments with extra ``--set`` strings."""
-    a = copy.deepcopy(args)
-    a["sets"] = [*a["sets"], *extra_sets]
-    return a
