@@ -54,11 +54,14 @@ def test_learning_compensators_after_training(sine_log, tmp_path):
     assert r.exit_code == 0, r.output
     assert "trained 150 periods" in r.output
     _, fac = factors(out)
-    assert fac["lfffc"] >= 4.0 and fac["lfffc2"] >= 4.0
+    # measured 5.65 and 5.44; bounds measured -+ 5 % (was >= 4.0)
+    assert fac["lfffc"] == pytest.approx(5.65, rel=0.05)
+    assert fac["lfffc2"] == pytest.approx(5.44, rel=0.05)
     log = read_log(out / "lfffc.h5")
     assert json.loads(log.attrs["training"])["train_periods"] == 150
     curve = log.analysis["train_period_bump"]  # the learning curve: bump per period
-    assert len(curve) >= 140 and curve[-1] < 0.5 * curve[0]
+    # measured: 150 periods, the last bump 0.179 of the first (was >= 140 and < 0.5)
+    assert len(curve) == 150 and curve[-1] < 0.2 * curve[0]
     parent = json.loads(log.attrs["parent"])
     assert parent["sha256"] == sha256(sine_log) and log.attrs["source"] == "replay"
     np.testing.assert_array_equal(log.signals["v_ref"], read_log(sine_log).signals["v_ref"])
@@ -86,16 +89,29 @@ def test_every_compensator_on_a_rig_like_run(rig_like_log, tmp_path):
     assert not re.search(r"(?i)\bnan\b", r.output)
     files = {p.stem for p in out.glob("*.h5")}
     assert files == set(COMPENSATORS)
+    stopped = {}
     for name in COMPENSATORS:
         log = read_log(out / f"{name}.h5")
-        diverged = bool(log.events)
-        if not diverged:
+        if log.events:
+            stopped[name] = log.events[0]
+        else:
             # the bump per reference period over the run shows how each copes with drift
-            assert len(log.analysis["period_bump"]) >= 20
+            assert len(log.analysis["period_bump"]) == 23  # measured: 60 s / 2.6 s
             assert np.all(np.isfinite(log.analysis["period_bump"]))
         assert log.config["disturbances"]["drift_amount"] == 0.3
+    # which runs stop, and when (measured): only lugre4 as published, on the velocity
+    # safeguard at t = 48.481 s; bound +-1 s (a chaotic divergence: the instant is seeded and
+    # reproducible, the margin covers another platform's rounding)
+    assert set(stopped) == {"lugre4"}, stopped
+    assert stopped["lugre4"]["reason"] == "safeguard: velocity limit"
+    assert stopped["lugre4"]["t"] == pytest.approx(48.481, abs=1.0)
     _, fac = factors(out)
-    assert fac["coulomb"] > 1.0 and fac["lfffc"] > 1.0
+    # measured factors (seeded run): fixed 3.03, coulomb 1.70, lugre1 8.65, lugre4_robust 3.02,
+    # lfffc 4.93, lfffc2 5.31; bounds: measured -+ 5 % (was: coulomb and lfffc > 1.0)
+    measured = {"fixed": 3.03, "coulomb": 1.70, "lugre1": 8.65, "lugre4_robust": 3.02,
+                "lfffc": 4.93, "lfffc2": 5.31}
+    for name, value in measured.items():
+        assert fac[name] == pytest.approx(value, rel=0.05), (name, fac[name])
 
 
 def test_variants_and_compensator_keys(sine_log, tmp_path):

@@ -46,22 +46,27 @@ def test_coulomb_relay_converges_from_every_initial_value():
         r, _ = run("coulomb", f"compensator.a_init={a0}")
         finals.append(r.traces["a_hat"][-1])
     finals = np.array(finals)
-    assert np.ptp(finals) < 0.01 * finals.mean()  # one value
-    assert finals.mean() == pytest.approx(0.018, rel=0.15)
+    assert np.ptp(finals) < 1e-9 * finals.mean()  # one value (measured spread 5e-13)
+    assert finals.mean() == pytest.approx(0.018, rel=0.15)  # thesis
+    assert finals.mean() == pytest.approx(0.019939, rel=0.01)  # measured, margin 1 %
 
 
 def test_coulomb_relay_overcompensates(baseline):
     r, rm = run("coulomb")
     # the bump becomes an overcompensated bump of about the same size (Figure 3-7)
     assert rm.summary["bump_signed"]["median"] < 0
-    assert 0.5 < bump(rm) / baseline < 1.2
+    # measured: signed median -1.03 rad/s, bump / baseline 0.82; bound 0.82 -+ 5 %
+    # (was 0.5 to 1.2)
+    assert bump(rm) / baseline == pytest.approx(0.82, rel=0.05)
 
 
 def test_coulomb_limited_update(baseline):
     r, rm = run("coulomb", "compensator.margin=4", "compensator.tanh_gain=1000")
     a_hat = r.traces["a_hat"][-1]
     assert a_hat == pytest.approx(0.0137, rel=0.10)  # thesis: 0.0137 V (2.192e-3 N m)
-    assert baseline / bump(rm) >= 5.0  # thesis: factor 6
+    assert a_hat == pytest.approx(0.013589, rel=0.01)  # measured 0.013589 V, margin 1 %
+    # thesis: factor 6; measured 8.19, bound measured - 10 % (was >= 5.0)
+    assert baseline / bump(rm) >= 7.4
 
 
 def test_tanh_gain_sweep_goes_from_sticking_to_overcompensation():
@@ -77,12 +82,15 @@ def test_tanh_gain_sweep_goes_from_sticking_to_overcompensation():
 def test_lugre1_exact_removes_the_bump(baseline):
     r, rm = run("lugre1")
     assert not r.events
-    assert baseline / bump(rm) >= 20.0
+    assert baseline / bump(rm) >= 38.0  # measured 42.7, bound - 10 % (was >= 20)
 
 
 def test_lugre1_naive_diverges_and_is_reported():
     r, rm = run("lugre1", "compensator.integration=naive")
     assert r.events and r.events[0]["reason"].startswith(("diverged", "safeguard"))
+    # measured: the velocity safeguard at t = 0.010 s (the 11th sample); bound 0.02 s
+    assert r.events[0]["reason"] == "safeguard: velocity limit"
+    assert r.events[0]["t"] <= 0.02 and r.duration <= 0.021
     assert all(np.all(np.isfinite(x)) for x in r.signals.values())
     assert all(np.all(np.isfinite(x)) for x in r.traces.values())
 
@@ -95,8 +103,9 @@ def test_lugre1_adapts_to_a_plant_with_more_friction(baseline):
                 duration=60.0)
     base = bump(run("none", f"plant.Fc={1.2 * nominal['Fc']}",
                     f"plant.Fs={1.2 * nominal['Fs']}", duration=60.0)[1])
-    assert r.traces["a_hat"][-1] > 1.1 / nominal["Km"]  # a_hat grew towards 1.2/Km
-    assert base / bump(rm) >= 10.0
+    # a_hat grew towards 1.2/Km: measured 1.174/Km (was > 1.1/Km)
+    assert 1.15 / nominal["Km"] < r.traces["a_hat"][-1] < 1.2 / nominal["Km"]
+    assert base / bump(rm) >= 13.9  # measured 15.4, bound - 10 % (was >= 10)
 
 
 def test_lugre1_internal_model_follows_the_continuous_lugre():
@@ -165,7 +174,9 @@ def test_lugre4_published_on_spreeuwers(spreeuwers_baseline):
     r20, rm20 = run("lugre4", "controller.comp_rate=20", preset="spreeuwers1999",
                     duration=20.0)
     f20 = spreeuwers_baseline / bump(rm20)
-    assert f1 < 1.0 and f20 > 3.0
+    assert not r1.events and not r20.events  # measured: neither stops
+    # measured f1 = 0.290, f20 = 5.61; bounds measured -+ 10 % (was f1 < 1, f20 > 3)
+    assert f1 == pytest.approx(0.290, rel=0.10) and f20 == pytest.approx(5.61, rel=0.10)
 
 
 def test_lugre4_from_zero_settles_elsewhere(spreeuwers_baseline):
@@ -175,29 +186,33 @@ def test_lugre4_from_zero_settles_elsewhere(spreeuwers_baseline):
     assert not r.events
     theta = np.array([r.traces[f"theta{i}"][-1] for i in range(1, 5)])
     assert np.all(np.isfinite(theta)) and np.any(theta != 0)
-    assert bump(rm) <= 1.05 * spreeuwers_baseline
+    # measured bump / baseline 0.9925 (it neither helps nor harms); bound 0.98 to 1.0
+    # (was <= 1.05: 5 % worse than no compensator passed)
+    assert 0.98 <= bump(rm) / spreeuwers_baseline <= 1.0
 
 
-@pytest.mark.parametrize("sets", [
-    (),
-    ("sensors.encoder_resolution=1.32e-5", "sensors.tacho_noise=0.05"),
+@pytest.mark.parametrize("sets, factor", [
+    ((), 1.44),  # measured factors
+    (("sensors.encoder_resolution=1.32e-5", "sensors.tacho_noise=0.05"), 1.31),
 ])
-def test_lugre4_robust_never_diverges(sets, spreeuwers_baseline):
+def test_lugre4_robust_never_diverges(sets, factor, spreeuwers_baseline):
     r, rm = run("lugre4_robust", *sets, preset="spreeuwers1999", duration=20.0)
     assert not r.events
     theta = np.array([r.traces[f"theta{i}"] for i in range(1, 5)])
     assert np.all(np.isfinite(theta))
-    assert bump(rm) < spreeuwers_baseline  # measured factor > 1 (reported, not prescribed)
+    # measured factor 1.44 ideal, 1.31 rig-like; bound measured -+ 5 % (was: factor > 1)
+    assert spreeuwers_baseline / bump(rm) == pytest.approx(factor, rel=0.05)
 
 
 def test_fixed_with_the_true_model_removes_most_of_the_bump(baseline):
-    assert baseline / bump(run("fixed")[1]) > 10
+    assert baseline / bump(run("fixed")[1]) > 32  # measured 36.2, bound - 10 % (was > 10)
 
 
 def test_every_compensator_runs_through_simulate():
     for name in COMPENSATORS:
         r, rm = run(name, duration=8.0)
         assert r.attrs["compensator"] == name
+        assert not r.events, (name, r.events)  # measured: none stops in 8 s
         assert set(r.traces) == {n for n, _ in COMPENSATORS[name].trace}
         assert all(len(v) == r.n for v in r.traces.values())
         assert r.config["compensator"]["name"] == name

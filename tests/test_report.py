@@ -64,7 +64,11 @@ def test_scenarios_factors_and_escaping(logs):
     assert second.notes and "baseline 'none'" in second.notes[0]
     assert all(e.factor is None for e in second.entries)  # never compared across scenarios
     fac = {e.label: e.factor for e in first.entries}
-    assert fac["none"] == 1.0 and fac["lugre1"] > 10 and fac["coulomb-lim1000"] > 2
+    # measured (the golden report): lugre1 43.5, coulomb-lim1000 2.99; bounds measured -+ 5 %
+    # (was > 10 and > 2)
+    assert fac["none"] == 1.0
+    assert fac["lugre1"] == pytest.approx(43.5, rel=0.05)
+    assert fac["coulomb-lim1000"] == pytest.approx(2.99, rel=0.05)
     html = Path("r.html").read_text()
     assert XSS not in html and "&lt;script&gt;alert(1)&lt;/script&gt;" in html
     assert "<script" not in html.lower()  # the report runs no script at all
