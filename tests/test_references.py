@@ -6,49 +6,62 @@ closed forms, scipy / filterpy, or a second implementation written here; nothing
 expected values come from is imported from ``fcls_cli`` (the package is imported only to
 run the code under test).
 
-Planted faults tried by hand (source edited, this file run, the fault seen to fail a
-test here, ``git checkout -- FILE`` to revert); every one was caught:
+Planted faults (issue #15): each was planted in the source (one-line patch), this file run,
+the fault seen to fail a test here, and reverted. The patches are written out, file and
+line, in ``tests/planted_faults.py`` (run them all again with
+``PYTHONPATH=. python -m tests.planted_faults -j 2``; the compiled-core ones also run in
+the slow suite, ``tests/test_planted_faults.py``). Every one listed is caught:
 
 friction / plant (``fcls_cli/model/friction.py``, ``plant.py``)
   F1  ``sliding_level``: ``return 1.2 * fc`` (the issue's example)
   F2  ``stribeck_g``: ``exp(-r)`` instead of ``exp(-r * r)``
-  F3  ``breakaway_level``: static model returns ``fc`` instead of ``fs``
-  F4  ``direction_params``: negative side returns ``p[P_FC_P]`` for ``Fc``
-  F5  ``steady_state``: Coulomb gets the viscous term too (``model == -1``)
-  F6  ``_slide``: ``c = 2 * s2 / J``
+  F3  ``breakaway_level``: the stiction models return ``fc`` instead of ``fs``
+  F4  ``direction_params``: the negative side returns ``Fc_pos``
+  F5  ``steady_state``: Coulomb gets the viscous term too
+  F6  ``_slide``: viscous rate ``2 sigma2 / J``
+  F7  ``friction_now`` (the logged friction): LuGre ``2 sigma2 v``
+  F8  ``_lugre_linear``: ``a11 = -(sigma1 + 2 sigma2) / J``
+  F9  ``friction_now``: at rest, the positive limit ``0.9 Fs``
+  F10 ``friction_now``: Coulomb gets the viscous term
+  D1  ``drift_scale``: the ramp goes on to twice its amount
+  D2  ``drift_scale``: heating at twice the rate
+  L1  ``builtin_load``: the spring's far end at half its rate
+  L2  ``builtin_load``: ripple at half the frequency
 compensators (``fcls_cli/compensators/*.py``)
-  C1  ``fixed_kernel``: ``+ 2 * s2 * v``
-  C2  ``relay``: ``tanh(2 * gain * x)``
-  C3  ``fp_increment``: ``mu - 0.5`` exponent for ``mu - 1``
-  C4  ``coulomb_kernel``: limited update with ``>`` margin check inverted (``<``)
-  C5  ``coulomb_kernel``: two directions, ``a_use = s[CS_APOS]`` always
-  C6  ``coulomb_kernel``: direction change ``s[old] += 0``
-  C7  ``lugre_model_step``: ``exp(-s0 * abs(v) * dt / (2 * g))``
-  C8  ``lugre_model_step``: ``F = s0 * z + s1 * zdot`` (viscous term dropped)
-  C9  ``lugre4_kernel``: ``phi0 = inp[IN_AREF] + lam * dxe``
-  C10 ``lugre4_kernel``: update ``+ dt * Gamma Phi d`` (sign)
-  C11 ``lugre4_kernel``: leakage ``* 2``
-  C12 ``LuGre4Compensator.default_theta``: ``sigma1 * Fc / Fs`` for theta4
-  C13 ``LuGre4Compensator.pack``: boundary ``1.0 * dt * Fs / J``
-  C14 ``lfffc_kernel``: output ``f * w[i] + (1 - f) * w[i + 1]``
-  C15 ``lfffc_kernel``: offline ``w[j] += gamma * num[j]`` (not normalised)
-  C16 ``lfffc_kernel``: online ``d1 = gamma * (1 - f) * ufb``
-  C17 ``centres``: two-distribution side ``np.linspace(mid, hi, n_side)`` (one lost)
+  C1  ``fixed_kernel``: ``2 sigma2 v``
+  C2  ``relay``: ``tanh(2 gain x)``
+  C3  ``fp_increment``: ``|v|^(mu - 0.5)`` for ``|v|^(mu - 1)``
+  C4  ``coulomb_kernel``: the limited update's margin test inverted
+  C5  ``coulomb_kernel``: two directions, the positive estimate used always
+  C6  ``coulomb_kernel``: on a direction change the old side's ``k |v|^mu`` not returned
+  C7  ``lugre_model_step``: ``exp(-sigma0 |v| dt / (2 g))``
+  C8  ``lugre_model_step``: the viscous term dropped from ``F``
+  C9  ``lugre4_kernel``: ``phi0 = a_ref + lambda dx_err/dt``
+  C10 ``lugre4_kernel``: the update's sign
+  C11 ``lugre4_kernel``: leakage doubled
+  C12 ``LuGre4Compensator.default_theta``: ``sigma1 Fc / Fs`` for theta4
+  C13 ``LuGre4Compensator.pack``: default boundary ``1 dt Fs / J``
+  C14 ``lfffc_kernel``: the two splines' weights swapped in the output
+  C15 ``lfffc_kernel``: offline update not normalised
+  C16 ``lfffc_kernel``: online update of the upper spline with ``1 - f``
+  C17 ``centres``: two-distribution side region one spline short
+  C18 ``coulomb_kernel``: margin ``2 margin``
+  C19 ``lugre4_kernel``: boundary layer saturating at 2
 Kalman / RTS (``fcls_cli/identify/steps.py``)
   K1  ``_kf_matrices``: ``var=jerk_psd`` (no ``* dt``)
-  K2  ``_kf_matrices``: ``F[0, 2] = dt * dt``
-  K3  ``_kalman_rts``: smoother gain ``C = Ps[k] @ F @ inv(Pp)`` (``F`` not transposed)
-  K4  ``smooth_states``: ``P0`` acceleration variance ``1e2``
+  K2  ``_kf_matrices``: ``F[0, 2] = dt^2``
+  K3  ``_kalman_rts``: smoother gain with ``F`` for ``F.T``
+  K4  ``smooth_states``: initial acceleration variance ``1e2``
 calibration (``fcls_cli/importers.py``)
   I1  ``_read_run``: ``gain * raw - offset``
 metrics (``fcls_cli/metrics.py``)
-  M1  ``find_reversals``: interpolation ``v[j] / (v[i] - v[j])``
-  M2  ``reversal_metrics``: ``bump_signed = -es[k]``
-  M3  ``reversal_metrics``: ``i0`` from ``tr - 2 * options.pre``
-  M4  ``reversal_metrics``: stuck ``| v_m | <= thr`` on ``v_ref`` only (``& True``)
-  M5  ``reversal_metrics``: overshoot ``max(0.0, es.max())``
-  M6  ``reduction_factor``: ``bump / baseline_bump``
-  M7  ``run_metrics``: warm-up ``r.t <= t_warm`` with ``warmup * length * 0.5``
+  M1  ``find_reversals``: interpolation with ``v[j]`` for ``v[i]``
+  M2  ``reversal_metrics``: ``bump_signed`` sign flipped
+  M3  ``reversal_metrics``: window start at ``t_r - 2 pre``
+  M4  ``reversal_metrics``: stuck time without the ``|v_ref| > threshold`` condition
+  M5  ``reversal_metrics``: overshoot of the lagging sign
+  M6  ``reduction_factor``: inverted
+  M7  ``run_metrics``: warm-up up to half the stated fraction
 """
 
 import math
@@ -231,8 +244,8 @@ def test_lugre_plant_transient_against_radau_with_per_direction_friction():
         T = pl["Km"] * u[k]
         y = solve_ivp(rhs, (0, DT), y, method="Radau", rtol=1e-10, atol=1e-15, args=(T,)).y[:, -1]
     # measured (per-direction and symmetric alike): max |dx| 2.6e-4 rad, |dv| 3.8e-3 rad/s,
-    # |dz| 3.1e-7 rad, largest at the velocity reversal near sample 175 (2.8e-3 at breakaway), against |v| up to 13
-    # rad/s and |z| up to 2.4e-5 rad; bounds: measured + 60 %
+    # |dz| 3.1e-7 rad, largest at the velocity reversal near sample 175 (2.8e-3 at
+    # breakaway), against |v| up to 13 rad/s, |z| up to 2.4e-5 rad; bounds: measured + 60 %
     d = np.abs(out - ref)
     assert d[:, 0].max() < 4.2e-4
     assert d[:, 1].max() < 6e-3
@@ -677,3 +690,70 @@ def test_warmup_rule_and_reduction_factor():
     assert reduction_factor(base, rm.summary["bump"]["median"]) == pytest.approx(
         base / float(np.median(bumps)), rel=1e-12)
     assert reduction_factor(base, 0.0) is None and reduction_factor(None, 1.0) is None
+
+
+@pytest.mark.parametrize("model", ["coulomb", "coulomb_viscous", "static", "stribeck", "lugre"])
+def test_logged_friction_torque_is_the_model(model):
+    # The loop logs the friction torque (friction_now) at every sample: from the logged v
+    # (and z for LuGre) by the spec's formulas; at rest the static models balance the
+    # applied torque Km u up to their breakaway level (Fs with stiction, Fc without).
+    from fcls_cli.loop import simulate
+    from tests.conftest import make_config
+
+    sets = [f"plant.{k}={v}" for k, v in SIDES.items()]
+    r = simulate(make_config("run.duration=4", f"plant.model={model}", *sets))
+    s = r.signals
+    pl = {**plant(), **SIDES}
+    v, F, u = s["v"], s["friction"], s["u"]
+    moving = v != 0
+    if model == "lugre":
+        ref = np.empty_like(v)
+        for i, (w, z) in enumerate(zip(v, s["z"], strict=True)):
+            T = pl["Km"] * u[i]
+            fc, fs, vs, s2 = (side(pl, k, w if w != 0 else T) for k in ("Fc", "Fs", "vs",
+                                                                        "sigma2"))
+            zdot = w - pl["sigma0"] * abs(w) * z / g_ref(w, fc, fs, vs)
+            ref[i] = pl["sigma0"] * z + pl["sigma1"] * zdot + s2 * w
+        np.testing.assert_allclose(F, ref, rtol=1e-9, atol=1e-15)
+        return
+    ref = fss_ref(v[moving], pl, model)
+    np.testing.assert_allclose(F[moving], ref, rtol=1e-12, atol=0)
+    assert np.count_nonzero(~moving) > 10  # the stick rests at the start and the reversals
+    rest = np.flatnonzero(~moving)
+    for i in rest:
+        T = pl["Km"] * u[i]
+        lim = side(pl, "Fs" if model in ("static", "stribeck") else "Fc", T)
+        assert F[i] == pytest.approx(min(max(T, -lim), lim), rel=1e-12, abs=1e-18)
+
+
+@pytest.mark.parametrize("drift, tau", [("ramp", 2.0), ("heating", 1.5)])
+def test_friction_drift_and_load_torque(drift, tau):
+    # model.md: Fc(t) = Fc (1 + drift(t)) (and Fs), drift a ramp (amount min(t/tau, 1)) or a
+    # first-order heating curve (amount (1 - exp(-t/tau))); the load
+    # tau_d = c + k (x - x0 - rate t) + A sin(2 pi f x + phi) enters the torque balance, so
+    # at rest the friction balances Km u - tau_d.
+    from fcls_cli.loop import simulate
+    from tests.conftest import make_config
+
+    c, k, x0, rate, amp, freq, phase = 1e-4, 2e-4, 0.3, 0.05, 6e-5, 0.7, 0.4
+    r = simulate(make_config(
+        "run.duration=4", "plant.model=coulomb_viscous", f"disturbances.drift={drift}",
+        "disturbances.drift_amount=0.3", f"disturbances.drift_tau={tau}",
+        f"disturbances.load_torque={c}", f"disturbances.spring_k={k}",
+        f"disturbances.spring_x0={x0}", f"disturbances.spring_rate={rate}",
+        f"disturbances.ripple_amplitude={amp}", f"disturbances.ripple_frequency={freq}",
+        f"disturbances.ripple_phase={phase}"))
+    s = r.signals
+    t, v, x, F, u = s["t"], s["v"], s["x"], s["friction"], s["u"]
+    pl = plant()
+    grow = np.minimum(t / tau, 1.0) if drift == "ramp" else 1.0 - np.exp(-t / tau)
+    scale = 1.0 + 0.3 * grow
+    moving = v != 0
+    np.testing.assert_allclose(F[moving], pl["Fc"] * scale[moving] * np.sign(v[moving])
+                               + pl["sigma2"] * v[moving], rtol=1e-12)
+    rest = ~moving
+    assert np.count_nonzero(rest) > 10
+    load = c + k * (x - x0 - rate * t) + amp * np.sin(2 * np.pi * freq * x + phase)
+    T = pl["Km"] * u - load
+    lim = pl["Fc"] * scale
+    np.testing.assert_allclose(F[rest], np.clip(T, -lim, lim)[rest], rtol=1e-12, atol=1e-18)
