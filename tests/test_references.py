@@ -6,11 +6,13 @@ closed forms, scipy / filterpy, or a second implementation written here; nothing
 expected values come from is imported from ``fcls_cli`` (the package is imported only to
 run the code under test).
 
-Planted faults (issue #15): each was planted in the source (one-line patch), this file run,
-the fault seen to fail a test here, and reverted. The patches are written out, file and
-line, in ``tests/planted_faults.py`` (run them all again with
-``PYTHONPATH=. python -m tests.planted_faults -j 2``; the compiled-core ones also run in
-the slow suite, ``tests/test_planted_faults.py``). Every one listed is caught:
+Planted faults (issue #15): each was planted as a one-line patch to a copy of the source,
+this file run against the copy, and seen to fail a test here (pytest exit 1, not an import
+error). The patches, file and text, are in ``tests/planted_faults.py``; run them all again
+with ``PYTHONPATH=. python -m tests.planted_faults -j 2`` (a share of the compiled-core ones
+also runs in the slow suite, ``tests/test_planted_faults.py``). Every one listed is caught;
+none tried was missed (C13 was first missed only because its ``-k`` selection left out
+``test_lugre4_robust_defaults``, which catches it):
 
 friction / plant (``fcls_cli/model/friction.py``, ``plant.py``)
   F1  ``sliding_level``: ``return 1.2 * fc`` (the issue's example)
