@@ -29,8 +29,10 @@ def test_default_scenario_matches_radau_short():
     # 3.8 s holds the start-up breakaway and the first reversal (t = pi).
     worst, bump_ref, bump = _compare(3.8)
     assert bump_ref > 0.5  # a clear reversal bump (thesis Figure 3-4)
-    assert worst <= 0.01 * bump_ref, (worst, bump_ref)
-    assert abs(bump - bump_ref) <= 0.005 * bump_ref
+    # the bounds are 1 % and 0.5 %; measured 0.30 % and 0.057 % (bump_ref 1.254
+    # rad/s): bounds measured x 1.7
+    assert worst <= 0.005 * bump_ref, (worst, bump_ref)
+    assert abs(bump - bump_ref) <= 0.001 * bump_ref
 
 
 @pytest.mark.slow
@@ -46,6 +48,9 @@ def test_naive_euler_diverges_and_exact_does_not():
     assert naive.events, "forward Euler at 1 kHz should diverge on fcls2001"
     assert naive.events[0]["reason"].startswith(("diverged", "safeguard"))
     assert naive.duration < 5.0
+    # measured: the velocity safeguard at t = 0.007 s; bound 0.02 s
+    assert naive.events[0]["reason"] == "safeguard: velocity limit"
+    assert naive.events[0]["t"] <= 0.02
     exact = simulate(make_config("run.duration=5", "plant.substeps=1"))
     assert not exact.events  # the exact update is stable even with one sub-step
     assert np.all(np.isfinite(exact.signals["v"]))
@@ -57,7 +62,9 @@ def test_converges_with_substeps():
     errs = [np.max(np.abs(simulate(make_config("run.duration=3.6", f"plant.substeps={n}"))
                           .signals["v"] - fine)) for n in (5, 10, 20)]
     assert errs[0] > errs[1] > errs[2]
-    assert errs[2] < errs[0] / 4  # at least first order, observed about second order
+    # at least first order, observed about second order: measured errs[0] / errs[2] = 11.1
+    # (0.0413, 0.0127, 0.0037 rad/s); bound 8 (was 4)
+    assert errs[2] < errs[0] / 8
 
 
 def test_metrics_of_default_run_are_deterministic():
