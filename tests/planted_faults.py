@@ -135,8 +135,9 @@ FAULTS = CORE + PURE
 # The slow suite's share (tests/test_planted_faults.py): one or more faults in every
 # compiled kernel, chosen to keep that test near 5 minutes on 2 cores (each fault compiles
 # its own copy: 15-30 s on an idle core; those whose test runs the loop, 30-70 s).
-SLOW_SET = ("F1", "F2", "F3", "F4", "F6", "F8", "F9", "D1", "C1", "C3", "C4", "C6", "C7",
-            "C9", "C10", "C13", "C15", "C16")
+# Measured: 18 of them took 5.9 min on a loaded 2-core machine; these 15 are kept.
+SLOW_SET = ("F1", "F3", "F4", "F6", "F8", "F9", "D1", "C1", "C3", "C4", "C7", "C9", "C10",
+            "C13", "C15")
 SLOW = tuple(f for f in CORE if f.id in SLOW_SET)
 
 
