@@ -8,7 +8,7 @@ or import error, no tests) is not counted as caught.
 
 ``CORE`` lists the faults in the compiled core (plant, friction, compensator kernels);
 ``tests/test_planted_faults.py`` (slow suite) runs ``SLOW``, a share of them. Every fault
-here (45: ``CORE`` and ``PURE``) was run when ``tests/test_references.py`` was written, and
+here (51: ``CORE`` and ``PURE``) was run when ``tests/test_references.py`` was written, and
 every one was caught; run them all again with::
 
     PYTHONPATH=. python -m tests.planted_faults [-j 2] [ID ...]
@@ -128,6 +128,17 @@ PURE = (
           select="reversal or stuck or warmup"),
     Fault("M7", ME, "r.warmup = bool(r.t < t_warm)", "r.warmup = bool(r.t < 0.5 * t_warm)",
           select="reversal or stuck or warmup"),
+    Fault("M8", ME, "rms_error=float(np.sqrt(np.mean(e * e)))",
+          "rms_error=float(np.mean(np.abs(e)))", select="bootstrap"),
+    Fault("M9", ME, "high = np.abs(v_ref) > 0.5 * vmax", "high = np.abs(v_ref) > 0.4 * vmax",
+          select="bootstrap"),
+    Fault("M10", ME, "summarise([r for r in evaluated if r.direction == d], options)",
+          "summarise(evaluated, options)", select="bootstrap"),
+    Fault("M11", ME, '"bump": max(v)}', '"bump": v[0]}', select="bootstrap"),
+    Fault("M12", ME, "[50.0 * (1.0 - level), 50.0 * (1.0 + level)]",
+          "[25.0 * (1.0 - level), 50.0 * (1.0 + level)]", select="bootstrap"),
+    Fault("M13", ME, '"q25": float(np.percentile(a, 25))', '"q25": float(np.percentile(a, 20))',
+          select="bootstrap"),
 )
 
 FAULTS = CORE + PURE

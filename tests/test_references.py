@@ -64,6 +64,12 @@ metrics (``fcls_cli/metrics.py``)
   M5  ``reversal_metrics``: overshoot of the lagging sign
   M6  ``reduction_factor``: inverted
   M7  ``run_metrics``: warm-up up to half the stated fraction
+  M8  ``run_metrics``: mean absolute error for the RMS error
+  M9  ``run_metrics``: high velocity from 0.4 max|v_ref|
+  M10 ``run_metrics``: per-direction summaries over both directions
+  M11 ``run_metrics``: bump per period from the period's first reversal
+  M12 ``_quantile_pair``: lower quantile at half the level's tail
+  M13 ``_stats``: q25 from the 20th percentile
 """
 
 import math
@@ -759,3 +765,45 @@ def test_friction_drift_and_load_torque(drift, tau):
     T = pl["Km"] * u - load
     lim = pl["Fc"] * scale
     np.testing.assert_allclose(F[rest], np.clip(T, -lim, lim)[rest], rtol=1e-12, atol=1e-18)
+
+
+def test_run_errors_per_direction_per_period_and_bootstrap():
+    # metrics.md: whole-run RMS error, the error at high velocity (|v_ref| > 0.5 max|v_ref|),
+    # per-direction summaries, the bump per period; the median's percentile-bootstrap
+    # interval (resamples drawn with numpy.random.default_rng(seed), metrics module doc).
+    from fcls_cli.metrics import bootstrap_median_ci
+
+    dt = 1e-3
+    t = np.arange(0, 8.0, dt)
+    v_ref = np.sin(2 * np.pi * t / 2.0 + 0.1)
+    tr = [(k * np.pi - 0.1) / np.pi for k in range(1, 9)]
+    amp = [0.05, 0.09, 0.06, 0.12, 0.07, 0.15, 0.08, 0.2]
+    v_m = v_ref + 0.01 * np.cos(40 * t)  # an error everywhere, also at high velocity
+    for a, r in zip(amp, tr, strict=True):
+        v_m -= a * np.exp(-(((t - r - 0.05) / 0.01) ** 2))
+    rm = run_metrics(t, v_ref, v_m, MetricOptions(warmup=0.0))
+    e = v_ref - v_m
+    assert rm.rms_error == pytest.approx(np.sqrt(np.mean(e ** 2)), rel=1e-12)
+    high = np.abs(v_ref) > 0.5 * np.max(np.abs(v_ref))
+    assert rm.high_velocity_rms == pytest.approx(np.sqrt(np.mean(e[high] ** 2)), rel=1e-12)
+    revs = rm.reversals
+    assert [r.direction for r in revs] == ["-", "+"] * (len(revs) // 2) + ["-"] * (len(revs) % 2)
+    for d in "+-":
+        b = [r.bump for r in revs if r.direction == d]
+        s = rm.by_direction[d]["bump"]
+        assert s["median"] == pytest.approx(np.median(b), rel=1e-12)
+        assert (s["min"], s["max"], s["n"]) == (min(b), max(b), len(b))
+    # the bump per period (2 s): the largest bump of the reversals in each period
+    per = {}
+    for r in revs:
+        per.setdefault(int(r.t // 2.0), []).append(r.bump)
+    assert [p["bump"] for p in rm.per_period] == [max(v) for _, v in sorted(per.items())]
+    # the bootstrap interval, written out
+    vals = np.array([r.bump for r in revs])
+    rng = np.random.default_rng(7)
+    meds = np.median(vals[rng.integers(0, len(vals), size=(500, len(vals)))], axis=1)
+    lo, hi = np.percentile(meds, [2.5, 97.5])
+    assert bootstrap_median_ci(vals, 0.95, 500, 7) == pytest.approx((lo, hi), rel=1e-12)
+    s = rm.summary["bump"]
+    assert s["q25"] == pytest.approx(np.percentile(vals, 25), rel=1e-12)
+    assert s["q75"] == pytest.approx(np.percentile(vals, 75), rel=1e-12)
