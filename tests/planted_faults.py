@@ -146,9 +146,9 @@ FAULTS = CORE + PURE
 # The slow suite's share (tests/test_planted_faults.py): one or more faults in every
 # compiled kernel, chosen to keep that test near 5 minutes on 2 cores (each fault compiles
 # its own copy: 15-30 s on an idle core; those whose test runs the loop, 30-70 s).
-# Measured: 18 of them took 5.9 min on a loaded 2-core machine; these 15 are kept.
-SLOW_SET = ("F1", "F3", "F4", "F6", "F8", "F9", "D1", "C1", "C3", "C4", "C7", "C9", "C10",
-            "C13", "C15")
+# Measured on 2 cores at load average 5.5 (other jobs): 18 faults 5.9 min, 15 faults
+# 6.7 min; these 12 are kept (about 15 s per fault measured on a quiet machine).
+SLOW_SET = ("F1", "F3", "F4", "F6", "F9", "D1", "C1", "C4", "C7", "C9", "C13", "C15")
 SLOW = tuple(f for f in CORE if f.id in SLOW_SET)
 
 

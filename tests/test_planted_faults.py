@@ -2,7 +2,7 @@
 
 The list, with the file, the one-line patch and the test each runs, is
 ``tests.planted_faults.CORE`` (plant, friction and compensator kernels); this test runs
-``SLOW``, 15 of them, one or more in every kernel (all of ``CORE`` and the rest:
+``SLOW``, 12 of them, one or more in every kernel (all of ``CORE`` and the rest:
 ``PYTHONPATH=. python -m tests.planted_faults -j 2``). Each fault runs in its own copy of
 the package with its own numba cache (a shared cache could hold a kernel compiled before
 the patch), two at a time.
