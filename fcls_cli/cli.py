@@ -52,6 +52,19 @@ class FclsGroup(click.Group):
                 _show_library_warnings(ctx, caught)
 
     def _invoke(self, ctx):
+        from fcls_cli import interrupt
+
+        try:
+            return self._invoke_checked(ctx)
+        except Exception:
+            # after a signal, whatever it broke on the way out (h5py reports a
+            # KeyboardInterrupt raised inside its file callbacks as SystemError or
+            # TypeError) is the interruption: "Aborted!", exit 1
+            if interrupt.requested():
+                raise KeyboardInterrupt from None
+            raise
+
+    def _invoke_checked(self, ctx):
         try:
             result = super().invoke(ctx)
             sys.stdout.flush()  # a full stdout device is an error here, not at exit

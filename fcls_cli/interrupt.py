@@ -21,6 +21,11 @@ def check():
         raise KeyboardInterrupt
 
 
+def requested():
+    """True once SIGINT or SIGTERM has arrived."""
+    return _requested
+
+
 def _handler(signum, frame):
     global _requested
     _requested = True

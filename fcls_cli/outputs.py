@@ -268,11 +268,11 @@ def plan(outputs, inputs=(), force=False, dirs=(), may_create_dirs=True):
         parent = _key(_parent(path))
         if parent not in seen:
             seen.add(parent)
-            result.removed += remove_stale(_parent(path))
+            result.removed += remove_stale(_parent(path), keep=ins)
     for d in dirs:
         if d is not None and Path(d).is_dir() and _key(d) not in seen:
             seen.add(_key(d))
-            result.removed += remove_stale(Path(d))
+            result.removed += remove_stale(Path(d), keep=ins)
     session = _SESSION.get()
     if session is not None:
         session.removed += result.removed
@@ -293,11 +293,18 @@ def _pid_alive(pid):
     return True
 
 
-def remove_stale(directory):
+def remove_stale(directory, keep=()):
     """Remove ``.NAME.PID.tmp`` / ``.part`` files of dead processes in ``directory``.
 
-    Only regular files of this user are touched. Returns the paths removed.
+    Only regular files of this user are touched, and never one of ``keep`` (the
+    command's inputs: a file named like a stale temporary file may be what the user
+    asked to read). Returns the paths removed.
     """
+    kept = set()
+    for src in keep:
+        with contextlib.suppress(OSError):
+            st = os.stat(src)
+            kept.add((st.st_dev, st.st_ino))
     removed = []
     try:
         entries = list(os.scandir(directory))
@@ -312,6 +319,8 @@ def remove_stale(directory):
         except OSError:
             continue
         if not stat.S_ISREG(st.st_mode) or st.st_uid != os.geteuid():
+            continue
+        if (st.st_dev, st.st_ino) in kept:
             continue
         pid = int(m.group("pid"))
         if pid <= 0 or _pid_alive(pid):

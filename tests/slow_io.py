@@ -88,6 +88,40 @@ def install():
             return out
 
         os.replace = slow_replace
+    _install_output_layer()
+
+
+def _install_output_layer():
+    """The same pauses in :mod:`fcls_cli.outputs` (every output is staged by
+    ``Transaction.stage`` and put in place by ``_commit_one``: a hard link or a rename)."""
+    from fcls_cli import outputs
+
+    if WRITE_DELAY > 0:
+        stage = outputs.Transaction.stage
+
+        def slow_stage(self, path, write):
+            def paused(fh):
+                write(fh)
+                fh.flush()
+                _pause_writing()  # the temporary file is on disk, the target untouched
+
+            return stage(self, path, paused)
+
+        outputs.Transaction.stage = slow_stage
+    if RENAME_DELAY > 0 and RENAME_MARK:
+        commit_one = outputs._commit_one
+
+        def slow_commit_one(tmp, path, exclusive):
+            if not RENAME_AFTER:
+                pathlib.Path(RENAME_MARK, "renaming").touch()
+                time.sleep(RENAME_DELAY)
+            out = commit_one(tmp, path, exclusive)
+            if RENAME_AFTER:
+                pathlib.Path(RENAME_MARK, "renaming").touch()
+                time.sleep(RENAME_DELAY)
+            return out
+
+        outputs._commit_one = slow_commit_one
 
 
 if __name__ == "__main__":

@@ -635,3 +635,21 @@ def test_hostile_tally(tmp_path):
     summary.parent.mkdir(parents=True, exist_ok=True)
     summary.write_text(json.dumps(data, indent=1, sort_keys=True))
     assert total["cases"] == total["clean"] and total["cases"] >= 100, total
+
+
+def test_an_input_named_like_a_stale_temporary_file_is_not_removed(tmp_path):
+    """The stale-temporary cleanup never removes what the command reads (held-out case:
+    `report .a.h5.999999.tmp -o rep.html` once deleted its own input)."""
+    import hashlib
+
+    from fcls_cli.cli import main as cli_main
+    from fcls_cli.loop import simulate as sim
+    from tests.conftest import make_config
+
+    src = tmp_path / ".a.h5.999999.tmp"
+    sim(make_config("run.duration=2")).to_hdf5(tmp_path / "a.h5")
+    (tmp_path / "a.h5").rename(src)
+    before = hashlib.sha256(src.read_bytes()).hexdigest()
+    r = CliRunner().invoke(cli_main, ["report", str(src), "-o", str(tmp_path / "rep.html")])
+    assert r.exit_code == 0, r.output
+    assert src.exists() and hashlib.sha256(src.read_bytes()).hexdigest() == before

@@ -190,11 +190,9 @@ def test_signal_just_after_the_final_rename(inputs, tmp_path):
     assert read_log(work / "s.h5").n == 3000 and temps(work) == []
 
 
-# Several outputs renamed one by one: all or nothing? Only compensate's signal before its
-# first final rename holds today; the others are known defects, kept as strict xfails (in
-# the slow suite) so that the fix shows as an XPASS to remove the mark from.
-LEAKED_TEMP = ("log._renamed_together pops a (tmp, target) pair before os.replace: a signal "
-               "between the pop and the rename leaves that temporary file (.p.toml.PID.tmp)")
+# Several outputs renamed one by one: all or nothing? A signal before the first final
+# rename leaves nothing (compensate, report, identify); one just after it is a known
+# defect, kept as strict xfails (in the slow suite) so that a fix shows as an XPASS.
 PARTIAL_SET = ("outputs are renamed one by one with no rollback (replay.py's final loop, "
                "log._renamed_together): a signal after the first rename leaves that output "
                "without the others")
@@ -207,9 +205,9 @@ def xfail(reason):
 @pytest.mark.parametrize("name, after", [
     ("compensate", False),
     pytest.param("compensate", True, marks=xfail(PARTIAL_SET)),
-    pytest.param("report", False, marks=xfail(LEAKED_TEMP)),
+    ("report", False),  # the output layer's Transaction: fixed (was LEAKED_TEMP)
     pytest.param("report", True, marks=xfail(PARTIAL_SET)),
-    pytest.param("identify", False, marks=xfail(LEAKED_TEMP)),
+    ("identify", False),
     pytest.param("identify", True, marks=xfail(PARTIAL_SET)),
 ])
 def test_signal_during_the_renames_of_several_outputs(inputs, tmp_path, name, after):

@@ -53,8 +53,14 @@ NOT_RUN = {
     "make demo": "test_make_demo runs it",
     "make test": "this suite is what it runs",
     "make thesis": "tests/test_readme_numbers.py runs it and checks its tables",
+    "make study": "its two studies take about 3 minutes; tests/test_sweep.py runs sweeps of "
+                  "the same kinds (grid, plant draws, report in a browser)",
+    "python -m fcls_cli.sweep.bench": "a benchmark (points per minute), not a check",
 }
-# `fcls ...` lines that cannot run here (none: the lab's exports are made by lab_exports).
+# `fcls ...` lines that are parsed (test_readme_commands_parse) but not run here: the
+# studies (a 200-plant Monte Carlo, a remote Dask scheduler at HOST) are what
+# tests/test_sweep.py runs, on small specs and a real local scheduler.
+SKIP_SUBCOMMANDS = {"sweep"}
 SKIP = {}
 
 
@@ -241,14 +247,17 @@ def test_readme_commands_run(lab_exports, tmp_path):
     work = lab_exports
     bin_dir = fcls_on_path(tmp_path)
     ran = []
+    skipped = [c for c in sh_commands() if key(c) in SKIP
+               or (words(c)[0] == "fcls" and words(c)[1] in SKIP_SUBCOMMANDS)]
     for c in sh_commands():
-        if key(c) in NOT_RUN or key(c) in SKIP:
+        if key(c) in NOT_RUN or c in skipped:
             continue
         r = subprocess.run(["bash", "-c", f"set -eo pipefail; {c}"], cwd=work,
                            capture_output=True, text=True, env=fcls_env(bin_dir))
         assert r.returncode == 0, f"README command failed ({r.returncode}): {c}\n{r.stderr}"
         ran.append(c)
-    assert len(ran) == len([c for c in sh_commands() if key(c) not in NOT_RUN])
+    assert len(ran) == len([c for c in sh_commands() if key(c) not in NOT_RUN]) - len(skipped)
+    assert all(words(c)[1] == "sweep" for c in skipped)  # nothing else is left out
     for name in ("run.h5", "rig.h5", "params.toml", "identify.html", "gross.h5",
                  "report.html", "metrics.json", "metrics.csv"):
         assert (work / name).exists(), name
