@@ -561,9 +561,13 @@ class Transaction:
         return tmp
 
     def stage_bytes(self, path, data):
-        """Stage ``data`` (bytes or text, UTF-8) for ``path``."""
+        """Stage ``data`` (bytes or text, UTF-8) for ``path``.
+
+        Text from a damaged log can hold undecodable bytes (as lone surrogates, the way
+        Python reads them); they are written as "?", not an internal error.
+        """
         if isinstance(data, str):
-            data = data.encode("utf-8")
+            data = data.encode("utf-8", "replace")
 
         def write(fh):
             view = memoryview(data)

@@ -653,3 +653,14 @@ def test_an_input_named_like_a_stale_temporary_file_is_not_removed(tmp_path):
     r = CliRunner().invoke(cli_main, ["report", str(src), "-o", str(tmp_path / "rep.html")])
     assert r.exit_code == 0, r.output
     assert src.exists() and hashlib.sha256(src.read_bytes()).hexdigest() == before
+
+
+def test_text_with_undecodable_bytes_is_written_not_an_internal_error(tmp_path):
+    """A damaged log's text (a config value read with an undecodable byte, a lone
+    surrogate in Python) in a report: written as "?" (found by the slow fuzz suite: a
+    bit flipped in the config attribute ended in UnicodeEncodeError)."""
+    from fcls_cli import outputs
+
+    target = tmp_path / "r.html"
+    outputs.write_files({target: "preset: fcls\udc992001"}, force=False)
+    assert target.read_bytes() == b"preset: fcls?2001"
