@@ -32,6 +32,7 @@ import numpy as np
 # traces that are internal states, not adaptive estimates
 NOT_ESTIMATES = {"d", "u_net", "z_hat", "F_hat", "periods_learned"}
 SMOOTH_PERIODS = 5
+FALLBACK_BLOCK = 0.1  # of the evaluated part: the blocks where no period is known
 
 
 @dataclass(frozen=True)
@@ -40,7 +41,7 @@ class HealthThresholds:
 
     saturation: float = 0.05
     beyond_range: float = 0.01
-    trend: float = 0.25
+    trend: float = 0.10
     growth: float = 100.0
     upturn: float = 1.5
     still: float = 0.05
@@ -74,13 +75,30 @@ def beyond_range_fraction(u_comp, u_min, u_max):
     return float(np.mean(~((u >= u_min) & (u <= u_max))))
 
 
-def estimate_trend(t, y, t_from):
-    """Relative change of an estimate over the last quarter of ``t >= t_from``.
+@dataclass
+class Change:
+    """How much an estimate changed over the evaluated part of a run."""
 
-    A straight line fitted over that quarter, its slope times the quarter's length,
-    divided by the larger of the estimate's final magnitude and its median
-    magnitude over the evaluated part. ``inf`` for a non-finite estimate; None
-    where too short.
+    relative: float  # |last - first| / |last|: inf where not finite or last is 0
+    first: float  # mean over the first block (a whole reference period)
+    last: float  # mean over the last block (the final value)
+    blocks: str  # what the blocks are, in words
+    t_first: float  # the blocks' centres, s
+    t_last: float
+
+
+def estimate_change(t, y, t_from, period=None):
+    """The change of an estimate over the evaluated part ``t >= t_from``, relative to
+    its final value.
+
+    The evaluated part is cut to the largest whole number of reference periods
+    ``period`` that ends with the run (at least 2); the estimate's mean over the
+    first of those periods is compared with its mean over the last one (its final
+    value): ``|last - first| / |last|``. Means over whole periods, so an estimate
+    that oscillates with the reference (a periodic steady state) does not change;
+    one that drifts, or still rises, does. Without a period (or fewer than 2 whole
+    ones) the blocks are the first and the last ``FALLBACK_BLOCK`` of the evaluated
+    part. None where too short; ``relative`` is ``inf`` for a non-finite estimate.
     """
     t = np.asarray(t, float)
     y = np.asarray(y, float)
@@ -88,17 +106,56 @@ def estimate_trend(t, y, t_from):
     t, y = t[keep], y[keep]
     if len(y) < 8:
         return None
-    if not np.all(np.isfinite(y)):
-        return float("inf")
-    q = t >= t[0] + 0.75 * (t[-1] - t[0])
-    if np.count_nonzero(q) < 4:
+    span = float(t[-1] - t[0]) + (float(t[1] - t[0]) if len(t) > 1 else 0.0)
+    if period and period > 0.0 and span >= 2.0 * period * (1 - 1e-9):
+        k = int(np.floor(span / period + 1e-9))
+        t_end = t[-1] + (t[1] - t[0])
+        first = (t >= t_end - k * period - 1e-9) & (t < t_end - (k - 1) * period - 1e-9)
+        last = t >= t_end - period - 1e-9
+        blocks = f"the first and the last of {k} whole reference periods of {period:.4g} s"
+    else:
+        n = max(1, int(round(FALLBACK_BLOCK * len(t))))
+        first = np.zeros(len(t), bool)
+        first[:n] = True
+        last = np.zeros(len(t), bool)
+        last[-n:] = True
+        blocks = (f"the first and the last {100 * FALLBACK_BLOCK:g} % of the evaluated "
+                  "part, no reference period known")
+    if np.count_nonzero(first) < 2 or np.count_nonzero(last) < 2:
         return None
-    tq, yq = t[q], y[q]
-    slope = np.polyfit(tq - tq[0], yq, 1)[0]
-    scale = max(abs(float(y[-1])), float(np.median(np.abs(y))))
-    if scale == 0.0:
-        return 0.0 if slope == 0.0 else float("inf")
-    return float(abs(slope) * (tq[-1] - tq[0]) / scale)
+    tf, tl = float(np.mean(t[first])), float(np.mean(t[last]))
+    if not np.all(np.isfinite(y)):
+        return Change(float("inf"), float("nan"), float("nan"), blocks, tf, tl)
+    a, b = float(np.mean(y[first])), float(np.mean(y[last]))
+    if b == 0.0:
+        rel = 0.0 if a == 0.0 else float("inf")
+    else:
+        rel = abs(b - a) / abs(b)
+    return Change(rel, a, b, blocks, tf, tl)
+
+
+def drift_allowance(disturbances, duration, t_first, t_last):
+    """The relative change of the plant's friction level between ``t_first`` and
+    ``t_last`` under its stated drift law (model.md: ``1 + drift(t)`` on Fc and Fs),
+    relative to the level at ``t_last``: what an estimate that follows the friction
+    changes by. 0 without drift."""
+    d = disturbances or {}
+    kind = d.get("drift", "none")
+    amount = float(d.get("drift_amount", 0.0) or 0.0)
+    if kind not in ("ramp", "heating") or amount == 0.0:
+        return 0.0
+    tau = float(d.get("drift_tau", 0.0) or 0.0)
+    if tau <= 0.0:
+        tau = float(duration or 0.0)
+    if tau <= 0.0:
+        return 0.0
+
+    def level(t):
+        if kind == "ramp":
+            return 1.0 + amount * min(max(t, 0.0) / tau, 1.0)
+        return 1.0 + amount * (1.0 - np.exp(-max(t, 0.0) / tau))
+
+    return abs(level(t_last) - level(t_first)) / abs(level(t_last))
 
 
 def learning_upturn(curve):
@@ -120,7 +177,8 @@ def learning_upturn(curve):
 
 
 def run_health(signals, traces, controller, t_eval, train_curve=None, events=(),
-               thresholds=HealthThresholds()):
+               thresholds=HealthThresholds(), period=None, disturbances=None,
+               duration=None):
     """Every health check of one run.
 
     Parameters
@@ -138,6 +196,13 @@ def run_health(signals, traces, controller, t_eval, train_curve=None, events=(),
     events : sequence of dict
         The run's stop events.
     thresholds : HealthThresholds
+    period : float, optional
+        The reference's period, s: the convergence check compares whole periods.
+    disturbances : dict, optional
+        The run's ``[disturbances]``: a stated friction drift widens the
+        convergence limit by the friction's own relative change.
+    duration : float, optional
+        The run's planned duration, s (a drift's default time scale).
 
     Returns
     -------
@@ -165,13 +230,21 @@ def run_health(signals, traces, controller, t_eval, train_curve=None, events=(),
     for name, y in traces.items():
         if name in NOT_ESTIMATES or not np.any(y):
             continue
-        tr = estimate_trend(t[:len(y)], y, t_eval)
-        if tr is None:
+        ch = estimate_change(t[:len(y)], y, t_eval, period)
+        if ch is None:
             continue
-        what = ("not finite" if not np.isfinite(tr) else
-                f"changes {100 * tr:.0f} % over the last quarter of the evaluation")
-        out.append(Check(f"estimate {name}", tr, th.trend, tr > th.trend,
-                         f"estimate {name} {what} (limit {100 * th.trend:g} %)"))
+        allow = 0.0 if not np.isfinite(ch.relative) else drift_allowance(
+            disturbances, duration, ch.t_first, ch.t_last)
+        limit = th.trend + allow
+        if not np.isfinite(ch.relative):
+            what = "not finite"
+        else:
+            what = (f"changes {100 * ch.relative:.3g} % of its final value over the "
+                    f"evaluation ({ch.first:.4g} to {ch.last:.4g}: means over {ch.blocks})")
+        lim = f"limit {100 * th.trend:g} %" + (
+            f" + {100 * allow:.3g} % for the plant's drift" if allow else "")
+        out.append(Check(f"estimate {name}", ch.relative, limit, ch.relative > limit,
+                         f"estimate {name} {what} ({lim})"))
         y = np.asarray(y, float)
         if y[0] != 0.0 and np.all(np.isfinite(y)):
             g = float(np.max(np.abs(y)) / abs(y[0]))

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import shlex
 
+import numpy as np
+
 from fcls_cli import runner
 from fcls_cli.health import failures, run_health
 from fcls_cli.loop import simulate
@@ -22,6 +24,7 @@ from fcls_cli.metrics import (
     median_bump,
     reduction_factor,
 )
+from fcls_cli.references import REFERENCES
 
 ROW_METRICS = ("median_bump", "signed_bump", "factor", "factor_lo", "factor_hi",
                "baseline_bump", "n_reversals", "stopped", "flagged", "health", "error")
@@ -51,6 +54,14 @@ def command(args, out="point.h5"):
     return shlex.join([*words, "-o", out])
 
 
+def _period(cfg):
+    """The reference generator's period, s, or None (the health check's whole periods)."""
+    gen = REFERENCES.get(cfg["reference"]["name"])
+    if gen is None or gen.name == "log":
+        return None
+    return gen.build(cfg["reference"], np.array([0.0, 1.0 / cfg["run"]["sample_rate_hz"]])).period
+
+
 def reduce_run(cfg, result, baseline=None):
     """The row's metrics of one simulated run (``baseline``: its PI-only run's
     ``{"median_bump", "bumps"}``; None for the baseline itself)."""
@@ -61,7 +72,9 @@ def reduce_run(cfg, result, baseline=None):
     s = result.signals
     t0 = float(s["t"][0]) if len(s["t"]) else 0.0
     checks = run_health(s, result.traces, cfg["controller"],
-                        t0 + DEFAULT_WARMUP * cfg["run"]["duration"], None, result.events)
+                        t0 + DEFAULT_WARMUP * cfg["run"]["duration"], None, result.events,
+                        period=_period(cfg), disturbances=cfg.get("disturbances"),
+                        duration=cfg["run"]["duration"])
     failed = [c.name for c in checks if c.failed]
     row = {"median_bump": bump, "signed_bump": None if signed is None else signed["median"],
            "n_reversals": len(bumps), "stopped": bool(result.events),
