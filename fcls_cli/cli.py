@@ -394,10 +394,11 @@ Examples:
                    "a_ref); keep: the full window, and say where a corner falls inside it.")
 @click.option("--ci-level", type=float, default=0.95, show_default=True,
               help="Confidence level of the bootstrap intervals.")
-@click.option("--resamples", type=int, default=2000, show_default=True,
-              help="Bootstrap resamples of the reversals.")
+@click.option("--resamples", type=int, default=0, show_default=True,
+              help="0: the exact bootstrap distribution (every resample; no seed). N >= 100: "
+                   "N seeded resamples of the reversals instead.")
 @click.option("--seed", type=int, default=1, show_default=True,
-              help="Seed of the bootstrap.")
+              help="Seed of the bootstrap with --resamples N.")
 @click.option("--figures", "figures_dir", type=click.Path(file_okay=False),
               help="Also write every figure as PNG into this directory.")
 @click.option("--force", is_flag=True, help="Overwrite existing outputs.")
@@ -412,7 +413,8 @@ def report(v, logs, out, json_path, csv_path, baseline, title, thesis, pre, post
     from fcls_cli.metrics import MetricOptions
     from fcls_cli.report import make_report
 
-    validate.report_options(pre, post, stuck_threshold, warmup, ci_level, resamples)
+    validate.report_options(pre, post, stuck_threshold, warmup, ci_level,
+                            **({"resamples": resamples} if resamples else {}))
     options = MetricOptions(pre=pre, post=post, stuck_threshold=stuck_threshold, warmup=warmup,
                             corner=corner, level=ci_level, resamples=resamples, seed=seed)
     command = shlex.join(["fcls", *sys.argv[1:]]) if sys.argv else "fcls report"

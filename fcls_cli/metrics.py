@@ -34,6 +34,7 @@ a ratio of two medians (a reduction factor) resamples both sets independently.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -43,8 +44,10 @@ DEFAULT_POST = 0.5
 DEFAULT_STUCK_THRESHOLD = 0.1
 DEFAULT_WARMUP = 0.5
 DEFAULT_LEVEL = 0.95
-DEFAULT_RESAMPLES = 2000
+DEFAULT_RESAMPLES = 0  # exact: every resample (median_distribution)
+MEDIAN_GAPS = 80  # order-statistic gaps enumerated for an even count's median
 DEFAULT_SEED = 1
+DEFAULT_MARGIN = 0.05  # "A is better than B": the ratio's interval lies above 1 + this
 CORNER_JUMP = 0.05  # of max |a_ref|
 MIN_POST = 0.05  # s: a clipped window keeps at least this much after the reversal
 CORNER_RULES = ("clip", "keep")
@@ -68,9 +71,13 @@ class MetricOptions:
     level : float
         Confidence level of the bootstrap intervals.
     resamples : int
-        Bootstrap resamples.
+        0: the exact bootstrap distribution (every resample); else that many seeded
+        resamples.
     seed : int
-        Seed of the bootstrap.
+        Seed of the bootstrap (with ``resamples > 0``).
+    margin : float
+        Practical margin of a comparison: A is better than B only where the interval
+        of ``median bump(B) / median bump(A)`` lies above ``1 + margin``.
     """
 
     pre: float = DEFAULT_PRE
@@ -81,6 +88,7 @@ class MetricOptions:
     level: float = DEFAULT_LEVEL
     resamples: int = DEFAULT_RESAMPLES
     seed: int = DEFAULT_SEED
+    margin: float = DEFAULT_MARGIN
 
 
 @dataclass
@@ -97,6 +105,10 @@ class Reversal:
     warmup: bool = False
     window_end: float = 0.0  # the window's end after t_r, s (post, or up to a corner)
     corner: bool = False  # a corner of the reference lies inside the window
+    cut: bool = False  # the window was cut before the reference's next corner
+    # the largest |e| in the part of the full window the cut left out (the corner's
+    # transient), rad/s; None where the window was not cut
+    corner_bump: float | None = None
     bump_true: float | None = None
     bump_signed_true: float | None = None
 
@@ -190,12 +202,13 @@ def reversal_metrics(t, v_ref, v_m, options=MetricOptions(), v_true=None, a_ref=
     for tr, d in revs:
         if tr - options.pre < t0 or tr + options.post > t_end:
             continue
-        post, inside = options.post, False
+        post, inside, cut = options.post, False, False
         after = corners[(corners > tr) & (corners < tr + post)]
         before = corners[(corners > tr - options.pre) & (corners <= tr)]
         if len(after):
             if options.corner == "clip" and after[0] - tr >= MIN_POST:
                 post = float(after[0] - tr) - 0.5 * dt  # the last sample before the corner
+                cut = True
             else:
                 inside = True
         inside = inside or bool(len(before))
@@ -210,13 +223,103 @@ def reversal_metrics(t, v_ref, v_m, options=MetricOptions(), v_true=None, a_ref=
             t=tr, direction=d, bump=float(abs(ew[k])), bump_signed=float(es[k]),
             stuck_time=float(np.count_nonzero(stuck) * dt),
             overshoot=float(max(0.0, -es.min())), rms=float(np.sqrt(np.mean(ew * ew))),
-            window_end=float(post), corner=inside)
+            window_end=float(post), corner=inside, cut=cut)
+        if cut:
+            i_full = int(np.floor((tr + options.post - t0) / dt + 1e-9)) + 1
+            r.corner_bump = float(np.max(np.abs(e[i1:i_full]))) if i_full > i1 else 0.0
         if e_true is not None:
             et = e_true[i0:i1]
             kt = int(np.argmax(np.abs(et)))
             r.bump_true, r.bump_signed_true = float(abs(et[kt])), float(et[kt] * sign)
         out.append(r)
     return out
+
+
+def median_distribution(values):
+    """The exact bootstrap distribution of the median of ``values``: ``(support,
+    probabilities)``, the support sorted and distinct.
+
+    Every resample of ``n`` values drawn with replacement, in closed form (no Monte
+    Carlo): with the values sorted, ``S_k`` (the draws among the ``k`` smallest) is
+    binomial ``(n, k/n)``. For odd ``n`` the median is the ``(n+1)/2``-th order
+    statistic ``x_k`` of the resample, ``P(median <= x_k) = P(S_k >= (n+1)/2)``. For
+    even ``n`` (``m = n/2``) it is ``(x_i + x_j)/2`` with ``x_i``, ``x_j`` the ``m``-th
+    and ``m+1``-th order statistics: ``j = i`` with probability ``P(S_{i-1} < m,
+    S_i > m)``, and ``j > i`` with ``P(S_{i-1} < m, S_i = m)`` times the chance that the
+    other ``n - m`` draws leave ``x_{i+1} .. x_{j-1}`` out and hit ``x_j`` (gaps up to
+    ``MEDIAN_GAPS``; longer ones have probability below 1e-16 of the run's).
+    """
+    from scipy.stats import binom
+
+    x = np.sort(np.asarray(values, float))
+    n = len(x)
+    if n == 0:
+        return np.zeros(0), np.zeros(0)
+    k = np.arange(n + 1)
+    if n % 2:
+        cdf = binom.sf((n + 1) // 2 - 1, n, k[1:] / n)  # P(S_k >= (n+1)/2), k = 1..n
+        prob = np.diff(np.r_[0.0, cdf])
+        support = x
+    else:
+        m = n // 2
+        i = np.arange(1, n + 1)
+        left = (n - i) / (n - i + 1.0)  # P(a draw outside x_1..x_{i-1} also misses x_i)
+        miss = left ** (n - m)
+        p_prev_le = binom.cdf(m - 1, n, (i - 1) / n)  # P(S_{i-1} <= m-1)
+        p_prev_eq = binom.pmf(m, n, (i - 1) / n)  # P(S_{i-1} = m)
+        same = p_prev_le - binom.cdf(m, n, i / n) + p_prev_eq * miss
+        at = binom.pmf(m, n, i / n) - p_prev_eq * miss  # P(S_{i-1} < m, S_i = m)
+        gaps = np.arange(1, min(n - 1, MEDIAN_GAPS) + 1)
+        ii = i[:, None]
+        jj = ii + gaps[None, :]
+        ok = jj <= n
+        rest = np.where(ok, n - ii, 1).astype(float)
+        hit = (np.clip(n - jj + 1, 0, None) / rest) ** (n - m) - (
+            np.clip(n - jj, 0, None) / rest) ** (n - m)
+        pair = np.where(ok, at[:, None] * hit, 0.0)
+        xj = x[np.clip(jj, 1, n) - 1]
+        support = np.r_[x, (0.5 * (x[ii - 1] + xj))[ok]]
+        prob = np.r_[same, pair[ok]]
+    prob = np.clip(prob, 0.0, None)
+    order = np.argsort(support, kind="stable")
+    support, prob = support[order], prob[order]
+    distinct, start = np.unique(support, return_index=True)
+    prob = np.add.reduceat(prob, start)
+    return distinct, prob / prob.sum()
+
+
+def _inverse_cdf(support, prob, q):
+    """The smallest support value whose cumulative probability reaches ``q``."""
+    cdf = np.cumsum(prob)
+    return float(support[min(len(support) - 1, int(np.searchsorted(cdf, q - 1e-12)))])
+
+
+def _ratio_quantile(a, pa, b, pb, q):
+    """The ``q`` quantile of ``A / B`` for independent discrete ``A`` and ``B`` (a zero
+    ``B`` counts as ``inf``), by bisection on its distribution function."""
+    cdf_a = np.cumsum(pa)
+    pos = b > 0.0
+    b, pb = b[pos], pb[pos]
+    if pb.sum() < q - 1e-12:  # the quantile is infinite
+        return float("inf")
+
+    def cdf(r):
+        k = np.searchsorted(a, r * b, side="right")
+        return float(np.sum(pb * np.where(k > 0, cdf_a[np.clip(k - 1, 0, None)], 0.0)))
+
+    lo_r = (a[0] / b[-1]) if a[0] > 0 else 0.0
+    hi_r = a[-1] / b[0]
+    if cdf(lo_r) >= q - 1e-12:
+        return float(lo_r)
+    for _ in range(200):  # relative precision far below the digits shown
+        mid = 0.5 * (lo_r + hi_r) if lo_r <= 0 else math.sqrt(lo_r * hi_r)
+        if cdf(mid) >= q - 1e-12:
+            hi_r = mid
+        else:
+            lo_r = mid
+        if hi_r - lo_r <= 1e-13 * hi_r:
+            break
+    return float(hi_r)
 
 
 def _quantile_pair(samples, level):
@@ -228,13 +331,20 @@ def bootstrap_median_ci(values, level=DEFAULT_LEVEL, resamples=DEFAULT_RESAMPLES
                         seed=DEFAULT_SEED):
     """Percentile-bootstrap interval of the median of ``values``: ``(lo, hi)``.
 
-    ``resamples`` resamples of ``len(values)`` values drawn with replacement
-    (``numpy.random.default_rng(seed)``); the interval is the resampled medians'
-    ``(1 - level)/2`` and ``(1 + level)/2`` quantiles. None for no values.
+    ``resamples = 0`` (the default): the exact bootstrap distribution of the median
+    (:func:`median_distribution`, every resample), its ``(1 - level)/2`` and ``(1 +
+    level)/2`` quantiles (the smallest medians whose cumulative probability reaches
+    them); no seed, nothing random. ``resamples > 0``: that many resamples of
+    ``len(values)`` values drawn with replacement (``numpy.random.default_rng(seed)``),
+    the resampled medians' quantiles. None for no values.
     """
     a = np.asarray(values, float)
     if not len(a):
         return None
+    if not resamples:
+        support, prob = median_distribution(a)
+        return (_inverse_cdf(support, prob, 0.5 * (1.0 - level)),
+                _inverse_cdf(support, prob, 0.5 * (1.0 + level)))
     rng = np.random.default_rng(seed)
     idx = rng.integers(0, len(a), size=(resamples, len(a)))
     return _quantile_pair(np.median(a[idx], axis=1), level)
@@ -244,14 +354,21 @@ def bootstrap_ratio_ci(num, den, level=DEFAULT_LEVEL, resamples=DEFAULT_RESAMPLE
                        seed=DEFAULT_SEED):
     """Percentile-bootstrap interval of ``median(num) / median(den)``.
 
-    Both sets are resampled independently (``num`` first, from one seeded
-    generator); resamples whose ``median(den)`` is 0 count as ``inf``. None where
-    either set is empty.
+    Both sets are resampled independently; a resample whose ``median(den)`` is 0
+    counts as ``inf``. ``resamples = 0`` (the default): the exact distribution of the
+    ratio of the two exact median distributions, its quantiles; ``resamples > 0``:
+    that many resamples of each (``num`` first, from one seeded generator). None
+    where either set is empty.
     """
     a = np.asarray(num, float)
     b = np.asarray(den, float)
     if not len(a) or not len(b):
         return None
+    if not resamples:
+        sa, pa = median_distribution(a)
+        sb, pb = median_distribution(b)
+        return (_ratio_quantile(sa, pa, sb, pb, 0.5 * (1.0 - level)),
+                _ratio_quantile(sa, pa, sb, pb, 0.5 * (1.0 + level)))
     rng = np.random.default_rng(seed)
     ma = np.median(a[rng.integers(0, len(a), size=(resamples, len(a)))], axis=1)
     mb = np.median(b[rng.integers(0, len(b), size=(resamples, len(b)))], axis=1)
@@ -275,7 +392,7 @@ def _stats(values, options=None):
 
 
 METRIC_NAMES = ("bump", "bump_signed", "stuck_time", "overshoot", "rms", "bump_true",
-                "bump_signed_true")
+                "bump_signed_true", "corner_bump")
 CI_METRICS = ("bump", "bump_signed", "bump_true")
 
 
