@@ -9,11 +9,13 @@ compensator" statement. The checks and their thresholds (``HealthThresholds``):
 - **compensator beyond the actuator**: the fraction of samples at which
   ``u_comp`` lies outside ``[u_min, u_max]`` exceeds ``beyond_range`` (1 %).
 - **estimate unbounded or not converged**: over the evaluated part of the run
-  (after the warm-up), an adaptive estimate is not finite, or its last quarter
-  changes by more than ``trend`` (25 %) of its final magnitude (the trend over the
-  last periods, a straight-line fit over that quarter times its length), or its
-  largest magnitude is more than ``growth`` (100) times its initial one (where
-  that is not 0).
+  (after the warm-up), an adaptive estimate is not finite, or it changes by more than
+  ``trend`` (10 %) of its final value (:func:`estimate_change`: its mean over the
+  first against its mean over the last of the whole reference periods that end with
+  the run, so a periodic steady state does not change), the limit widened by the
+  friction's own relative change over the same periods where the plant has a stated
+  drift (:func:`drift_allowance`); or its largest magnitude is more than ``growth``
+  (100) times its initial one (where that is not 0).
 - **learning curve turns upward**: the training curve (largest bump per
   training period, smoothed by a running median of 5 periods) ends more than
   ``upturn`` (1.5) times above its minimum, reached before its last tenth.
@@ -92,13 +94,15 @@ def estimate_change(t, y, t_from, period=None):
     its final value.
 
     The evaluated part is cut to the largest whole number of reference periods
-    ``period`` that ends with the run (at least 2); the estimate's mean over the
-    first of those periods is compared with its mean over the last one (its final
-    value): ``|last - first| / |last|``. Means over whole periods, so an estimate
-    that oscillates with the reference (a periodic steady state) does not change;
-    one that drifts, or still rises, does. Without a period (or fewer than 2 whole
-    ones) the blocks are the first and the last ``FALLBACK_BLOCK`` of the evaluated
-    part. None where too short; ``relative`` is ``inf`` for a non-finite estimate.
+    ``period`` that ends with the run; the estimate's mean over the first of those
+    periods is compared with its mean over the last one (its final value):
+    ``|last - first| / |last|``. Means over whole periods, so an estimate that
+    oscillates with the reference (a periodic steady state) does not change; one
+    that drifts, or still rises, does. Where the evaluated part holds one whole
+    period but not two, the two periods are its first and its last (they overlap).
+    Without a period, or shorter than one, the blocks are the first and the last
+    ``FALLBACK_BLOCK`` of the evaluated part. None where too short; ``relative`` is
+    ``inf`` for a non-finite estimate.
     """
     t = np.asarray(t, float)
     y = np.asarray(y, float)
@@ -107,20 +111,29 @@ def estimate_change(t, y, t_from, period=None):
     if len(y) < 8:
         return None
     span = float(t[-1] - t[0]) + (float(t[1] - t[0]) if len(t) > 1 else 0.0)
-    if period and period > 0.0 and span >= 2.0 * period * (1 - 1e-9):
+    known = bool(period and period > 0.0)
+    if known and span >= 2.0 * period * (1 - 1e-9):
         k = int(np.floor(span / period + 1e-9))
         t_end = t[-1] + (t[1] - t[0])
         first = (t >= t_end - k * period - 1e-9) & (t < t_end - (k - 1) * period - 1e-9)
         last = t >= t_end - period - 1e-9
         blocks = f"the first and the last of {k} whole reference periods of {period:.4g} s"
+    elif known and span >= period * (1 - 1e-9):
+        t_end = t[-1] + (t[1] - t[0])
+        first = t < t[0] + period - 1e-9
+        last = t >= t_end - period - 1e-9
+        blocks = (f"the first and the last whole reference period of {period:.4g} s, "
+                  f"{span - period:.3g} s apart (the evaluated part holds {span / period:.2g})")
     else:
         n = max(1, int(round(FALLBACK_BLOCK * len(t))))
         first = np.zeros(len(t), bool)
         first[:n] = True
         last = np.zeros(len(t), bool)
         last[-n:] = True
+        why = (f"shorter than one reference period of {period:.4g} s" if known
+               else "no reference period known")
         blocks = (f"the first and the last {100 * FALLBACK_BLOCK:g} % of the evaluated "
-                  "part, no reference period known")
+                  f"part, {why}")
     if np.count_nonzero(first) < 2 or np.count_nonzero(last) < 2:
         return None
     tf, tl = float(np.mean(t[first])), float(np.mean(t[last]))
