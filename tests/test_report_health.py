@@ -13,13 +13,14 @@ import pytest
 from click.testing import CliRunner
 
 from fcls_cli.cli import main
-from fcls_cli.health import HealthThresholds, learning_upturn, run_health
+from fcls_cli.health import HealthThresholds, estimate_change, learning_upturn, run_health
 from fcls_cli.loop import simulate
 from fcls_cli.metrics import (
     MetricOptions,
     bootstrap_median_ci,
     bootstrap_ratio_ci,
     find_corners,
+    median_distribution,
     reversal_metrics,
     run_metrics,
 )
@@ -121,6 +122,92 @@ def test_health_checks_on_constructed_signals():
     assert HealthThresholds().saturation == 0.05
 
 
+CONVERGENCE_T = np.arange(0.0, 40.0, DT)
+CONVERGENCE_PERIOD = 2.6  # the turnaround's, margin 4
+CONSTRUCTED = {  # name -> (trace, converged?)
+    "converged": (2.0 + np.exp(-CONVERGENCE_T / 2.0), True),
+    # 1.4 -> 1.8 over the evaluation: 5.6 % over its last quarter (the old rule passed it)
+    "drifting linearly": (1.0 + 0.02 * CONVERGENCE_T, False),
+    # coulomb-all on the reviewer's heating plant: +34 % over the evaluation, 3 % last quarter
+    "still rising exponentially": (1.0 - np.exp(-CONVERGENCE_T / 15.0), False),
+    # lugre4 from theta = 0: 22 % over the last quarter, under the old 25 %
+    "growing exponentially": (1e-3 * np.exp(CONVERGENCE_T / 20.0), False),
+    # a periodic steady state: the old straight line over 1.9 periods read 37 %
+    "oscillating periodically": (1.0 + 0.5 * np.sin(2 * np.pi * CONVERGENCE_T
+                                                    / CONVERGENCE_PERIOD), True),
+    # a relay law's estimate: up during each half period, back at each reversal
+    "sawtooth with the reference": (1.0 + 0.4 * ((2 * CONVERGENCE_T / CONVERGENCE_PERIOD) % 1)
+                                    + np.exp(-CONVERGENCE_T / 3.0), True),
+}
+
+
+@pytest.mark.parametrize("name", list(CONSTRUCTED))
+def test_convergence_on_constructed_estimate_traces(name):
+    """The estimate's change over the evaluated part (means over its first and its last
+    whole reference period) relative to its final value, against the stated 10 %."""
+    y, converged = CONSTRUCTED[name]
+    t = CONVERGENCE_T
+    sig = {"t": t, "v_ref": 20 * np.sin(t), "v_m": 20 * np.sin(t)}
+    (check,) = [c for c in run_health(sig, {"a_hat": y}, {}, 20.0,
+                                      period=CONVERGENCE_PERIOD)
+                if c.name == "estimate a_hat"]
+    assert check.threshold == HealthThresholds().trend == 0.10
+    assert check.failed is (not converged), (name, check.text)
+    ch = estimate_change(t, y, 20.0, CONVERGENCE_PERIOD)
+    assert "7 whole reference periods of 2.6 s" in ch.blocks  # 20 s = 7.7 periods
+    if converged:
+        assert ch.relative < 0.01
+    else:
+        # the 7 whole periods end with the run: the first starts at 40 - 7 * 2.6 s
+        i0, i1 = np.searchsorted(t, [40.0 - 7 * CONVERGENCE_PERIOD, 40.0 - CONVERGENCE_PERIOD])
+        mean_first = np.mean(y[i0:i0 + int(round(CONVERGENCE_PERIOD / DT))])
+        assert ch.relative == pytest.approx(abs(np.mean(y[i1:]) - mean_first)
+                                            / abs(np.mean(y[i1:])), rel=0.05)
+
+
+def test_convergence_compares_whole_periods():
+    """A periodic steady state whose evaluated part is not a whole number of periods
+    (20 s of 2.6-s periods) is not flagged, wherever the run ends in its period."""
+    for end in (40.0, 40.7, 41.3, 41.9):
+        t = np.arange(0.0, end, DT)
+        y = 1.0 + 0.5 * np.sign(np.sin(2 * np.pi * t / CONVERGENCE_PERIOD))
+        ch = estimate_change(t, y, end / 2, CONVERGENCE_PERIOD)
+        assert ch.relative < 0.01, (end, ch)
+    # without a known period the blocks are a tenth of the evaluated part each
+    ch = estimate_change(CONVERGENCE_T, 1.0 + 0.02 * CONVERGENCE_T, 20.0)
+    assert "no reference period" in ch.blocks and ch.relative > 0.1
+
+
+def test_convergence_allows_the_plants_stated_drift():
+    """An estimate that follows a stated friction drift is not unconverged: the limit
+    grows by the friction's own relative change over the same periods."""
+    t = CONVERGENCE_T
+    sig = {"t": t, "v_ref": 20 * np.sin(t), "v_m": 20 * np.sin(t)}
+    drift = {"drift": "ramp", "drift_amount": 0.4, "drift_tau": 0.0}
+    follows = 0.02 * (1.0 + 0.4 * t / 40.0)  # Fc's level, +40 % over the run
+    (c,) = [c for c in run_health(sig, {"a_hat": follows}, {}, 20.0, period=2.6,
+                                  disturbances=drift, duration=40.0) if c.name == "estimate a_hat"]
+    assert not c.failed and "for the plant's drift" in c.text
+    assert c.threshold == pytest.approx(0.10 + c.value, rel=1e-6)  # it changed as the plant
+    (c,) = [c for c in run_health(sig, {"a_hat": follows}, {}, 20.0, period=2.6)
+            if c.name == "estimate a_hat"]
+    assert c.failed and c.value > 0.10  # without the drift stated: not converged
+
+
+def test_lugre4_from_zero_is_not_converged(tmp_path):
+    """The reviewer's lugre4 from theta = 0 (spreeuwers1999, the thesis's 'from 0'): its
+    estimates still rise by about 20 % between the first and the last whole period of the
+    evaluation; the old rule (25 % over the last quarter) passed them."""
+    write(make_config("run.duration=20", "compensator.theta1_init=0",
+                      "compensator.theta2_init=0", "compensator.theta3_init=0",
+                      "compensator.theta4_init=0", preset="spreeuwers1999",
+                      compensator="lugre4"), tmp_path / "zero.h5", label="lugre4-zero")
+    rep = make_report([tmp_path / "zero.h5"], tmp_path / "r.html")
+    (e,) = rep.scenarios[0].entries
+    assert any(f.startswith("estimate theta") and "of its final value" in f
+               for f in e.flags), e.flags
+
+
 # --- statistics -------------------------------------------------------------------------
 
 def exact_median_quantiles(values, level):
@@ -184,7 +271,69 @@ def test_better_only_where_the_intervals_say_so():
     assert "better than every other" in clear[0]
     close = rank([_Run("a", [0.10, 0.30, 0.09, 0.20, 0.12]),
                   _Run("b", [0.11, 0.29, 0.10, 0.21, 0.13])], opts)
-    assert "cannot be told apart from b" in close[0]
+    assert "indistinguishable from b" in close[0]
+
+
+def test_better_needs_the_practical_margin():
+    """The reviewer's case: an interval of the ratio with its lower end just above 1
+    (1.005 here) is no "better"; the rule and its 5 % margin are stated."""
+    a = np.linspace(0.10, 0.13, 31)
+    lo, _ = bootstrap_ratio_ci(a * 1.07, a)
+    assert 1.0 < lo < 1.05
+    runs = [_Run("a", list(a)), _Run("b", list(a * 1.07))]
+    (line,) = rank(runs, MetricOptions())
+    assert "indistinguishable from b" in line and "above 1.05, the 5 % practical margin" in line
+    (line,) = rank([_Run("a", list(a)), _Run("b", list(a * 1.3))], MetricOptions())
+    assert "better than every other" in line
+    # the margin is an option: at 0 the old rule (above 1) says better
+    assert "better than every other" in rank(runs, MetricOptions(margin=0.0))[0]
+
+
+# the reviewer's rig-like heating run (/tmp/review12 rep3): bumps of the evaluated reversals
+REVIEW_NONE = [2.0709, 2.0483, 2.0925, 2.1027, 2.0584, 2.1051, 2.0786, 2.086, 2.0722, 2.1319,
+               2.1403, 2.107, 2.0911, 2.0633, 2.1679]
+REVIEW_COULOMB_ALL = [0.8835, 0.9389, 0.7535, 0.7588, 0.6236, 0.6305, 0.5753, 0.5003, 0.516,
+                      0.4993, 0.4607, 0.3988, 0.4048, 0.3731, 0.3962]
+
+
+def test_interval_endpoints_do_not_move_between_seeds():
+    """At the default (the exact bootstrap distribution) an interval is the same for every
+    seed; 2000 (the old default) or even 200,000 seeded resamples moved coulomb-all's
+    lower end by 17 % between seeds (2.78 to 3.29), because the median's bootstrap
+    distribution has a step there."""
+    opts = MetricOptions()
+    assert opts.resamples == 0
+    exact = {bootstrap_ratio_ci(REVIEW_NONE, REVIEW_COULOMB_ALL, opts.level, opts.resamples,
+                                seed) for seed in range(1, 6)}
+    assert len(exact) == 1
+    (lo, hi), = exact
+    old = np.array([bootstrap_ratio_ci(REVIEW_NONE, REVIEW_COULOMB_ALL, 0.95, 2000, seed)
+                    for seed in range(1, 9)])
+    assert np.ptp(old[:, 0]) / lo > 0.1  # what the reviewer saw
+    # the exact ends are the limits the resampling converges to: each is one of the
+    # resampled quantiles of a long run, to the digits shown
+    many = [bootstrap_ratio_ci(REVIEW_NONE, REVIEW_COULOMB_ALL, 0.95, 200_000, seed)
+            for seed in (1, 2, 3)]
+    assert any(abs(m[0] - lo) < 0.002 * lo for m in many)
+    assert all(abs(m[1] - hi) < 0.02 * hi for m in many)
+    for values in (REVIEW_COULOMB_ALL, REVIEW_COULOMB_ALL[:14]):  # odd and even counts
+        assert len({bootstrap_median_ci(values, 0.95, 0, seed) for seed in (1, 2, 3)}) == 1
+
+
+@pytest.mark.parametrize("values", [[1.0, 2.0, 2.0, 3.0, 7.0, 9.0], [0.3, 0.1, 0.5, 0.2],
+                                    [5.0, 1.0, 1.0, 4.0, 4.0, 2.0, 8.0]])
+def test_exact_median_distribution_against_every_resample(values):
+    """Even and odd counts, with ties: the closed form is the enumeration of all n^n."""
+    n = len(values)
+    counts = {}
+    for idx in itertools.product(range(n), repeat=n):
+        m = float(np.median([values[i] for i in idx]))
+        counts[m] = counts.get(m, 0) + 1
+    support, prob = median_distribution(values)
+    assert list(support) == pytest.approx(sorted(counts))
+    assert list(prob) == pytest.approx([counts[k] / n ** n for k in sorted(counts)], abs=1e-12)
+    lo, hi, _ = exact_median_quantiles(values, 0.9)
+    assert bootstrap_median_ci(values, 0.9) == (lo, hi)
 
 
 # --- the window rule and the true velocity -----------------------------------------------
@@ -252,8 +401,14 @@ def test_turnaround_run_reports_the_corner_rule(tmp_path):
                                   "--corner", "keep", "--ci-level", "0.9", "--seed", "4"])
     assert r.exit_code == 0, r.output
     html = (tmp_path / "c.html").read_text()
-    assert "corners: keep, 90 % intervals (2000 resamples, seed 4)" in html
+    assert "corners: keep, 90 % intervals (exact bootstrap), comparisons by a 5 % margin" in html
+    assert "every resample with replacement, enumerated in closed form" in html
     assert "90 % CI" in html and "is not shortened at the reference" in html
+    r = CliRunner().invoke(main, ["report", str(tmp_path), "-o", str(tmp_path / "s.html"),
+                                  "--resamples", "2000", "--seed", "4"])
+    assert r.exit_code == 0, r.output
+    assert "90 % intervals" not in (html := (tmp_path / "s.html").read_text())
+    assert "95 % intervals (2000 resamples, seed 4)" in html
     r = CliRunner().invoke(main, ["report", str(tmp_path), "-o", str(tmp_path / "d.html"),
                                   "--ci-level", "1.5"])
     assert r.exit_code == 2 and "--ci-level" in r.output
@@ -390,3 +545,86 @@ def test_lfffc_early_stopping_keeps_longer_training_within_tolerance(diverging):
     assert any("learning curve ends" in f for f in by["lfffc (raw/lfffc.h5)"].flags)
     assert not by["lfffc (long/lfffc.h5)"].flagged
     assert "early stopping" in (d / "r.html").read_text()
+
+
+# --- the reviewer's trial (issue 12, second review) ---------------------------------------
+
+def test_factors_against_a_flagged_baseline_are_marked(health_logs, tmp_path):
+    """With a flagged baseline (lugre4 here) every factor cell says so, and why, in the
+    HTML, the CSV and the JSON; the baseline's own factors are marked as a flagged run's."""
+    rep = make_report([health_logs], tmp_path / "r.html", csv_path=tmp_path / "r.csv",
+                      json_path=tmp_path / "r.json", baseline="lugre4")
+    (sc,) = rep.scenarios
+    assert sc.baseline_flags and "actuator saturated" in sc.baseline_flags[0]
+    by = {e.label: e for e in sc.entries}
+    assert by["coulomb"].factor is not None and by["coulomb"].factor_marks == ["baseline flagged"]
+    assert by["lugre4"].factor_marks == ["flagged"]
+    html = (tmp_path / "r.html").read_text()
+    # factor, factor + (8 s: one evaluated reversal, to +) and on the true velocity, for
+    # none and coulomb
+    assert html.count('class="mark">[baseline flagged]') == 2 * 3
+    assert "so a factor against it compares with a run that is no result" in html
+    rows = {r["label"]: r for r in csv.DictReader((tmp_path / "r.csv").open())}
+    assert rows["coulomb"]["factor_marks"] == "baseline flagged"
+    assert rows["none"]["factor_marks"] == "baseline flagged"
+    import json
+    data = json.loads((tmp_path / "r.json").read_text())
+    assert data["scenarios"][0]["baseline_flagged"] == sc.baseline_flags
+    # with a healthy baseline only the flagged run's factors are marked
+    ok = make_report([health_logs], tmp_path / "o.html")
+    marks = {e.label: e.factor_marks for e in ok.scenarios[0].entries}
+    assert marks == {"none": [], "coulomb": [], "lugre4": ["flagged"]}
+    assert 'class="mark">[baseline flagged]' not in (tmp_path / "o.html").read_text()
+
+
+def test_flagged_runs_never_share_axes(health_logs, tmp_path):
+    """In every figure the flagged run (lugre4, u_comp ~100 V) is on its own axes or not
+    drawn, never on the axes the healthy runs share."""
+    rep = make_report([health_logs], tmp_path / "r.html")
+    (sc,) = rep.scenarios
+    assert {"factors", "signed", "zoom", "envelope", "error", "compensation",
+            "estimates"} <= set(sc.figure_runs)
+    for name, runs in sc.figure_runs.items():
+        assert "lugre4" not in runs["shared"], name
+        if name != "factors":  # a flagged factor is no result: named under the chart
+            assert "lugre4" in runs["flagged"] + runs["own"], (name, runs)
+        assert "coulomb" in runs["shared"] + runs["own"], (name, runs)
+    assert sc.figure_runs["zoom"]["shared"] == ["coulomb", "none"]
+    assert sc.figure_runs["envelope"]["flagged"] == ["lugre4"]
+
+
+def test_the_window_used_and_the_corners_are_shown(tmp_path):
+    """A turnaround's windows are cut at the plateau: the top text gives the window used,
+    not the window set, and the table counts the cut windows with the corner's error."""
+    for comp in ("none", "coulomb"):
+        write(make_config("run.duration=8", reference="turnaround",
+                          compensator=None if comp == "none" else comp), tmp_path / f"{comp}.h5")
+    rep = make_report([tmp_path], tmp_path / "r.html", csv_path=tmp_path / "r.csv")
+    (sc,) = rep.scenarios
+    w = rep.window
+    assert w["cut"] == w["n"] > 0 and w["end_max"] < 0.45  # plateau 0.4 s after the crossing
+    html = (tmp_path / "r.html").read_text()
+    top = html.split("<h2", 1)[0]
+    assert "+0.5 s]" not in top.split("the window set is")[0]
+    assert f"[−0.1 s, +{w['end_max']:.3g} s] as used: {w['cut']} of {w['n']} evaluated " \
+           "windows were cut" in top
+    assert f"Window used: [−0.1 s, +{sc.window['end_max']:.3g} s]" in html
+    none = next(e for e in sc.entries if e.label == "none")
+    n = none.metrics["summary"]["bump"]["n"]
+    assert none.cuts == n and f"cut before it: {n} of {n}" in html
+    assert "error after the cut" in html and none.stat("corner_bump") > 0
+    rows = {r["label"]: r for r in csv.DictReader((tmp_path / "r.csv").open())}
+    assert int(rows["none"]["windows_cut"]) == n and float(rows["none"]["corner_bump"]) > 0
+    keep = make_report([tmp_path], tmp_path / "k.html", options=MetricOptions(corner="keep"))
+    html = (tmp_path / "k.html").read_text()
+    assert keep.window["end_min"] == keep.window["end_max"] == 0.5
+    assert "inside the window: " in html and "[−0.1 s, +0.5 s] as used." in html
+
+
+def test_corner_bump_is_the_error_the_cut_leaves_out():
+    t, v_ref, v_m, a_ref = turnaround_like(corner_transient=0.5, reversal_bump=0.1)
+    (r,) = reversal_metrics(t, v_ref, v_m, MetricOptions(), a_ref=a_ref)
+    assert r.cut and not r.corner and r.bump == pytest.approx(0.1)
+    assert r.corner_bump == pytest.approx(0.5)
+    (k,) = reversal_metrics(t, v_ref, v_m, MetricOptions(corner="keep"), a_ref=a_ref)
+    assert not k.cut and k.corner and k.corner_bump is None

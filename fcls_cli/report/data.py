@@ -32,6 +32,7 @@ from fcls_cli.metrics import (
     evaluated_values,
     run_metrics,
 )
+from fcls_cli.replay import _generator
 
 ENVELOPE_BINS = 1500
 SCATTER_POINTS = 4000
@@ -109,6 +110,9 @@ class RunEntry:
     factor_dir: dict = field(default_factory=dict)  # "+"/"-" -> (factor, lo, hi)
     color: str = "#000000"
     corners: int = 0  # evaluated reversals whose window holds a reference corner
+    cuts: int = 0  # evaluated reversals whose window was cut before the next corner
+    # why this run's factors are no result: "flagged" (the run) and/or "baseline flagged"
+    factor_marks: list = field(default_factory=list)
 
     @property
     def flags(self):
@@ -171,12 +175,24 @@ class Scenario:
     notes: list = field(default_factory=list)
     differs: list = field(default_factory=list)  # why this is not compared with scenario 1
     figures: dict = field(default_factory=dict)  # name -> data URI (filled by figures)
+    # name -> {"shared": labels, "flagged": labels, "own": labels}: which runs each kind
+    # of axes shows (filled by figures); flagged runs are never on "shared" axes
+    figure_runs: dict = field(default_factory=dict)
+    baseline_flags: list = field(default_factory=list)  # why the baseline is flagged
     zoom_reversal: float | None = None
     thesis: dict = field(default_factory=dict)
     replays: list = field(default_factory=list)  # what the runs replay, one line each
     not_run: dict = field(default_factory=dict)  # label -> why it was not run
     ranking: list = field(default_factory=list)  # "A is better than B" statements
     has_true: bool = False  # some run has bumps on the true velocity
+    # the windows actually used over the evaluated reversals: pre, the shortest and the
+    # longest end after the reversal, s, and how many of how many were cut at a corner
+    window: dict = field(default_factory=dict)
+
+    @property
+    def has_corners(self):
+        """Some evaluated window was cut at, or holds, a reference corner."""
+        return any(e.cuts or e.corners for e in self.entries)
 
     @property
     def flagged(self):
@@ -202,6 +218,7 @@ class Report:
     options: MetricOptions
     notes: list = field(default_factory=list)
     thresholds: HealthThresholds = field(default_factory=HealthThresholds)
+    window: dict = field(default_factory=dict)  # Scenario.window over every scenario
 
 
 def natural_key(path):
@@ -387,6 +404,32 @@ def _diff(a, b, prefix=""):
     return out
 
 
+def reference_period(log, reversals=()):
+    """``(period in s, where it came from)`` of a log's reference, or ``(None, "")``.
+
+    The period a replay recorded (``config["replay"]["period"]``), else a simulation's
+    periodic generator's, else twice the median spacing of the reversals (at least 3).
+    """
+    cfg = log.config or {}
+    rp = cfg.get("replay")
+    if isinstance(rp, dict) and isinstance(rp.get("period"), dict):
+        p = rp["period"].get("s")
+        if isinstance(p, int | float) and not isinstance(p, bool) and p > 0.0:
+            return float(p), "recorded by the replay"
+    gen = _generator(log)
+    if gen is not None:
+        try:
+            p = gen[0].build(gen[1], np.arange(2) / float(log.attrs["sample_rate_hz"])).period
+        except Exception:  # noqa: BLE001 - a damaged config: fall back to the reversals
+            p = None
+        if p:
+            return float(p), f"the {gen[0].name} generator"
+    times = [r.t for r in reversals]
+    if len(times) >= 3:
+        return float(2.0 * np.median(np.diff(times))), "the reversals' spacing"
+    return None, ""
+
+
 def entry_from_log(path, options, thresholds=None):
     """Read one log and reduce it to a RunEntry with its PlotData (``thresholds``:
     the health checks', default :class:`HealthThresholds`)."""
@@ -416,9 +459,11 @@ def entry_from_log(path, options, thresholds=None):
     stop = (training or {}).get("early_stop")
     if curve is not None and isinstance(stop, dict) and "curve_index" in stop:
         curve = curve[:int(stop["curve_index"]) + 1]  # the weights kept are those of here
+    period, _ = reference_period(log, rm.reversals)
     health = run_health(s, log.traces, cfg.get("controller", {}),
                         (t[0] if len(t) else 0.0) + options.warmup * length, curve,
-                        log.events, thresholds)
+                        log.events, thresholds, period=period,
+                        disturbances=cfg.get("disturbances"), duration=length)
     plot = PlotData()
     e = v_ref - v_m
     plot.env_t, plot.env_lo, plot.env_hi = _decimate_envelope(t, e)
@@ -450,6 +495,7 @@ def entry_from_log(path, options, thresholds=None):
         metrics=rm.to_dict(), estimates=estimates, config=log.config or {}, plot=plot,
         health=health)
     entry.corners = sum(1 for r in rm.reversals if r.corner and not r.warmup)
+    entry.cuts = sum(1 for r in rm.reversals if r.cut and not r.warmup)
     entry.replay_of, entry.assumed, entry.not_run = replay_provenance(log)
     return entry, (scenario_key(log), reference_head(log)), _describe(log)
 
@@ -568,9 +614,18 @@ def build_report(paths, baseline="none", options=None, title="", command="",
             if base.diverged:
                 sc.notes.append("the baseline run stopped early: factors are not meaningful")
             if base.flagged:
-                sc.notes.append(f"the baseline run is flagged ({'; '.join(base.flags)}): "
-                                "factors are not meaningful")
+                sc.baseline_flags = base.flags
+                sc.notes.append(f"the baseline run {base.label} is flagged "
+                                f"({'; '.join(base.flags)}): every factor compares with a "
+                                "run that is no result and is marked [baseline flagged]")
+            for e in entries:
+                if e.factor is None and not e.factor_dir and e.factor_true is None:
+                    continue
+                e.factor_marks = (["flagged"] if e.flagged else []) + (
+                    ["baseline flagged"] if base.flagged and e is not base else [])
         sc.ranking = rank(sc.healthy, options)
+        sc.window = windows_used([r for e in entries for r in e.metrics["reversals"]
+                                  if not r["warmup"]], options)
         sc.has_true = any(e.stat("bump_true") is not None for e in entries)
         corners = [e.label for e in entries if e.corners]
         if corners:
@@ -591,23 +646,37 @@ def build_report(paths, baseline="none", options=None, title="", command="",
     return Report(title=title or "Reversal-bump comparison", scenarios=scenarios, inputs=inputs,
                   version=__version__, command=command,
                   generated_utc=generated_utc or logmod.utc_now(), options=options, notes=notes,
-                  thresholds=thresholds)
+                  thresholds=thresholds,
+                  window=windows_used([r for sc in scenarios for e in sc.entries
+                                       for r in e.metrics["reversals"] if not r["warmup"]],
+                                      options))
+
+
+def windows_used(reversals, options):
+    """The windows actually used over ``reversals`` (``Reversal`` dicts): ``{"pre",
+    "end_min", "end_max", "cut", "n"}``, the ends in s after the reversal (``post``
+    where there is no reversal)."""
+    ends = [r["window_end"] for r in reversals]
+    return {"pre": options.pre, "end_min": min(ends, default=options.post),
+            "end_max": max(ends, default=options.post),
+            "cut": sum(1 for r in reversals if r.get("cut")), "n": len(reversals)}
 
 
 def better(a, b, options):
-    """Whether run ``a`` has a smaller median bump than run ``b`` at ``options.level``:
-    the bootstrap interval of ``median bump(b) / median bump(a)`` lies above 1."""
+    """Whether run ``a`` has a smaller median bump than run ``b`` at ``options.level``
+    by the practical margin: the bootstrap interval of ``median bump(b) / median
+    bump(a)`` lies above ``1 + options.margin``."""
     va, vb = evaluated_values(a.metrics), evaluated_values(b.metrics)
     ci = bootstrap_ratio_ci(vb, va, options.level, options.resamples, options.seed)
-    return ci is not None and ci[0] > 1.0
+    return ci is not None and ci[0] > 1.0 + options.margin
 
 
 def rank(entries, options):
     """The "best compensator" statement over healthy ``entries``, in words.
 
     The run with the smallest median bump is called best only where the
-    interval says it is better than each other run; the runs it cannot be told
-    apart from are named.
+    interval says it is better than each other run by the practical margin; the
+    runs it is indistinguishable from are named.
     """
     runs = [e for e in entries if e.stat("bump") is not None and not e.diverged]
     if len(runs) < 2:
@@ -615,13 +684,15 @@ def rank(entries, options):
     runs.sort(key=lambda e: e.stat("bump"))
     best = runs[0]
     level = f"{100 * options.level:g} %"
+    rule = (f"the {level} interval of the ratio of median bumps lies above "
+            f"{1 + options.margin:g}, the {100 * options.margin:g} % practical margin")
     tied = [e.label for e in runs[1:] if not better(best, e, options)]
     if not tied:
         return [f"{best.label} has the smallest median bump of the runs that passed the "
-                f"health checks, better than every other at {level} (bootstrap interval of "
-                "the ratio of medians above 1)"]
+                f"health checks, better than every other ({rule})"]
     return [f"{best.label} has the smallest median bump of the runs that passed the health "
-            f"checks, but at {level} it cannot be told apart from {', '.join(tied)}"]
+            f"checks, but it is indistinguishable from {', '.join(tied)} (better only where "
+            f"{rule})"]
 
 
 def _assign_colors(entries):
@@ -700,11 +771,13 @@ def to_json(report):
     return clean({
         "title": report.title, "version": report.version, "command": report.command,
         "options": asdict(report.options), "health_thresholds": asdict(report.thresholds),
+        "window": report.window,
         "inputs": [{"path": p, "sha256": h} for p, h in report.inputs],
         "scenarios": [{
             "index": sc.index, "description": dict(sc.description), "differs": sc.differs,
             "baseline": sc.baseline, "notes": sc.notes, "replays": sc.replays,
-            "not_run": sc.not_run, "ranking": sc.ranking,
+            "not_run": sc.not_run, "ranking": sc.ranking, "window": sc.window,
+            "baseline_flagged": sc.baseline_flags,
             "flagged": {label: reasons for label, reasons in sc.flagged},
             "runs": [{
                 "label": e.label, "compensator": e.compensator, "family": e.family,
@@ -713,6 +786,8 @@ def to_json(report):
                 "factor_true": e.factor_true,
                 "factor_by_direction": {d: list(v) for d, v in e.factor_dir.items()},
                 "flagged": e.flags, "health": [asdict(c) for c in e.health],
+                "factor_marks": e.factor_marks, "windows_cut": e.cuts,
+                "corner_inside": e.corners,
                 "stopped": e.diverged, "training": e.training, "replay_of": e.replay_of,
                 "estimates": {n: v for n, v, _ in e.estimates},
                 "summary": e.metrics["summary"], "by_direction": e.metrics["by_direction"],
@@ -728,7 +803,8 @@ CSV_COLUMNS = ("scenario", "label", "compensator", "family", "median_bump", "bum
                "bump_q75", "bump_pos", "bump_neg", "factor", "bump_signed", "stuck_time",
                "overshoot", "rms_error", "high_velocity_rms", "stopped", "path", "bump_ci_lo",
                "bump_ci_hi", "factor_ci_lo", "factor_ci_hi", "factor_pos", "factor_neg",
-               "bump_true", "factor_true", "flagged")
+               "bump_true", "factor_true", "flagged", "factor_marks", "windows_cut",
+               "corner_inside", "corner_bump")
 
 
 def to_csv_rows(report):
@@ -752,5 +828,7 @@ def to_csv_rows(report):
                 "factor_pos": e.factor_dir["+"][0] if "+" in e.factor_dir else None,
                 "factor_neg": e.factor_dir["-"][0] if "-" in e.factor_dir else None,
                 "bump_true": e.stat("bump_true"), "factor_true": e.factor_true,
-                "flagged": "; ".join(e.flags)})
+                "flagged": "; ".join(e.flags), "factor_marks": "; ".join(e.factor_marks),
+                "windows_cut": e.cuts, "corner_inside": e.corners,
+                "corner_bump": e.stat("corner_bump")})
     return rows
