@@ -168,7 +168,7 @@ def drift_allowance(disturbances, duration, t_first, t_last):
             return 1.0 + amount * min(max(t, 0.0) / tau, 1.0)
         return 1.0 + amount * (1.0 - np.exp(-max(t, 0.0) / tau))
 
-    return abs(level(t_last) - level(t_first)) / abs(level(t_last))
+    return float(abs(level(t_last) - level(t_first)) / abs(level(t_last)))
 
 
 def learning_upturn(curve):
@@ -256,7 +256,8 @@ def run_health(signals, traces, controller, t_eval, train_curve=None, events=(),
                     f"evaluation ({ch.first:.4g} to {ch.last:.4g}: means over {ch.blocks})")
         lim = f"limit {100 * th.trend:g} %" + (
             f" + {100 * allow:.3g} % for the plant's drift" if allow else "")
-        out.append(Check(f"estimate {name}", ch.relative, limit, ch.relative > limit,
+        out.append(Check(f"estimate {name}", float(ch.relative), float(limit),
+                         bool(ch.relative > limit),
                          f"estimate {name} {what} ({lim})"))
         y = np.asarray(y, float)
         if y[0] != 0.0 and np.all(np.isfinite(y)):

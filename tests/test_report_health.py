@@ -628,3 +628,18 @@ def test_corner_bump_is_the_error_the_cut_leaves_out():
     assert r.corner_bump == pytest.approx(0.5)
     (k,) = reversal_metrics(t, v_ref, v_m, MetricOptions(corner="keep"), a_ref=a_ref)
     assert not k.cut and k.corner and k.corner_bump is None
+
+
+def test_json_of_a_drifting_plant(tmp_path):
+    """A stated drift widens the convergence limit; its checks are plain JSON (a numpy
+    bool from the drift's level made --json an internal error)."""
+    import json
+
+    write(make_config("run.duration=8", "disturbances.drift=heating",
+                      "disturbances.drift_amount=0.3", compensator="coulomb"),
+          tmp_path / "coulomb.h5")
+    make_report([tmp_path / "coulomb.h5"], tmp_path / "r.html", json_path=tmp_path / "r.json")
+    (run,) = json.loads((tmp_path / "r.json").read_text())["scenarios"][0]["runs"]
+    checks = [c for c in run["health"] if c["name"] == "estimate a_hat"]
+    assert checks and "for the plant's drift" in checks[0]["text"]
+    assert isinstance(checks[0]["failed"], bool)
