@@ -21,8 +21,11 @@ from __future__ import annotations
 import contextlib
 import contextvars
 import errno
+import fnmatch
 import os
 import re
+import shutil
+import signal
 import stat
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,8 +33,12 @@ from pathlib import Path
 from fcls_cli import interrupt
 from fcls_cli.errors import FclsError, UsageError
 
-TMP_RE = re.compile(r"^\.(?P<name>.+)\.(?P<pid>\d+)\.(?:tmp|part)$")
+TMP_RE = re.compile(r"^\.(?P<name>.+)\.(?P<pid>\d+)\.(?:tmp|part|old)$")
 _MAX_SHOWN = 200
+# characters that would break a one-line message or drive the terminal: C0/C1 controls
+# (newline, carriage return, escape, ...), DEL and the Unicode line/paragraph separators
+_CONTROL = re.compile("[\x00-\x1f\x7f-\x9f\u2028\u2029\u0085]")
+_ESCAPES = {"\n": "\\n", "\r": "\\r", "\t": "\\t"}
 
 
 class OutputError(FclsError):
@@ -40,11 +47,36 @@ class OutputError(FclsError):
     exit_code = 1
 
 
+def _escape(match):
+    c = match.group()
+    return _ESCAPES.get(c) or (f"\\x{ord(c):02x}" if ord(c) < 0x100 else f"\\u{ord(c):04x}")
+
+
+def escaped(text):
+    """``text`` with control characters written as escapes (``\\n``, ``\\x1b``), so it
+    is one line and cannot move the terminal's cursor."""
+    return _CONTROL.sub(_escape, text)
+
+
+def _cut(text, limit):
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
+
+
 def shown(value, limit=_MAX_SHOWN):
-    """``value`` as text for a message, cut to ``limit`` characters."""
+    """A file name (or any value) for a message: cut to ``limit`` characters, undecodable
+    bytes as ``\\xNN``, and a name holding control characters (a newline, an escape)
+    quoted with them escaped, so a message stays one line that no name can forge."""
     text = os.fsdecode(value) if isinstance(value, bytes) else str(value)
     text = text.encode("utf-8", "backslashreplace").decode("utf-8")
-    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
+    if _CONTROL.search(text):
+        text = "'" + escaped(text.replace("\\", "\\\\").replace("'", "\\'")) + "'"
+    return _cut(text, limit)
+
+
+def oneline(message, limit=400):
+    """A whole message as one line (control characters escaped), cut to ``limit``."""
+    text = str(message).encode("utf-8", "backslashreplace").decode("utf-8")
+    return _cut(escaped(text), limit)
 
 
 def _name_max(directory):
@@ -73,7 +105,7 @@ def _parent(path):
     return path.parent if str(path.parent) else Path(".")
 
 
-def _describe_mode(mode):
+def describe_mode(mode):
     if stat.S_ISDIR(mode):
         return "a directory"
     if stat.S_ISCHR(mode):
@@ -135,12 +167,12 @@ def check_output(path, force):
             except OSError:
                 target = None  # dangling: exists as a name
             if target is not None and not stat.S_ISREG(target.st_mode):
-                raise UsageError(f"{shown(path)}: is {_describe_mode(target.st_mode)}, not a "
+                raise UsageError(f"{shown(path)}: is {describe_mode(target.st_mode)}, not a "
                                  "regular file; not overwritten")
             if target is not None:  # written through the link: check where it points
                 parent = _parent(final_path(path))
         elif not stat.S_ISREG(lst.st_mode):
-            raise UsageError(f"{shown(path)}: is {_describe_mode(lst.st_mode)}, not a "
+            raise UsageError(f"{shown(path)}: is {describe_mode(lst.st_mode)}, not a "
                              "regular file; not overwritten")
         if not force:
             raise UsageError(f"{shown(path)}: exists; use --force to overwrite")
@@ -181,16 +213,37 @@ def check_output_dir(path, may_create=True):
     return path
 
 
-def check_pattern_free(directory, pattern, force, what):
-    """Before work: refuse (without ``force``) a directory already holding ``pattern`` files.
+def check_pattern_free(directory, pattern, force, what, inputs=()):
+    """Before work: the existing ``pattern`` files of ``directory`` an output may replace.
 
-    For outputs whose names are known only after the work (the report's figures).
+    For outputs whose names are known only after the work (the report's figures):
+    without ``force`` any existing one is refused; with ``force`` each must be a regular
+    file (or a symlink to one) and none may be an input (compared as :func:`plan` does).
     """
-    if directory is None or force or not Path(directory).is_dir():
+    if directory is None or not Path(directory).is_dir():
         return
     found = sorted(Path(directory).glob(pattern))
-    if found:
+    if found and not force:
         raise UsageError(f"{shown(found[0])}: exists ({what}); use --force to overwrite")
+    ins = expand_inputs(inputs)
+    for path in found:
+        check_output(path, True)
+        for src in ins:
+            if _same(src, path) or _key(src) == _key(path):
+                raise UsageError(f"{shown(path)}: is also an input ({what} would replace "
+                                 "it); not overwritten")
+
+
+def check_not_in_pattern(paths, directory, pattern, what):
+    """Before work: refuse an output named like one the command writes later into
+    ``directory`` (``pattern``): the later one would take its place."""
+    if directory is None:
+        return
+    for p in paths:
+        if p and fnmatch.fnmatchcase(Path(p).name, pattern) and \
+                _key(_parent(Path(p))) == _key(directory):
+            raise UsageError(f"{shown(p)}: is named like {what} ({pattern}); give another "
+                             "name")
 
 
 def _key(path):
@@ -276,6 +329,7 @@ def plan(outputs, inputs=(), force=False, dirs=(), may_create_dirs=True):
     session = _SESSION.get()
     if session is not None:
         session.removed += result.removed
+        session.inputs += [p for p in ins if p not in session.inputs]
     return result
 
 
@@ -337,6 +391,7 @@ class Session:
     def __init__(self, note=None):
         self.note = note
         self.removed = []
+        self.inputs = []  # every input of the command's plans: no commit may replace one
 
     def messages(self):
         """One line per stale temporary file removed."""
@@ -488,17 +543,73 @@ def _commit_one(tmp, path, exclusive):
                                  "process?); not overwritten (use --force to overwrite)"
                                  ) from None
             os.close(fd)
-            os.replace(tmp, path)
+            try:
+                os.replace(tmp, path)
+            except BaseException:
+                with contextlib.suppress(OSError):
+                    os.unlink(path)  # the placeholder is ours
+                raise
             return True
         os.unlink(tmp)
         return True
     with contextlib.suppress(FileNotFoundError):
         st = os.lstat(path)
         if not (stat.S_ISREG(st.st_mode) or stat.S_ISLNK(st.st_mode)):
-            raise UsageError(f"{shown(path)}: is {_describe_mode(st.st_mode)}, not a regular "
+            raise UsageError(f"{shown(path)}: is {describe_mode(st.st_mode)}, not a regular "
                              "file; not overwritten")
     os.replace(tmp, path)
     return False
+
+
+def backup_path(path):
+    """Where an output being replaced is kept until its command's commit is complete:
+    ``.NAME.PID.old``."""
+    path = Path(path)
+    return path.with_name(f".{path.name}.{os.getpid()}.old")
+
+
+def _backup(path):
+    """Keep the file at ``path`` under :func:`backup_path` (a hard link: no copy, and
+    ``path`` stays in place); return the backup's path."""
+    bak = backup_path(path)
+    with contextlib.suppress(FileNotFoundError):
+        os.unlink(bak)  # left by an earlier process of the same PID
+    try:
+        os.link(path, bak, follow_symlinks=False)
+    except OSError as exc:
+        if exc.errno not in (errno.EPERM, errno.EOPNOTSUPP, errno.EMLINK, errno.EXDEV,
+                             errno.ENOSYS, errno.EACCES):
+            raise
+        if os.path.islink(path):  # no hard links here: a copy
+            os.symlink(os.readlink(path), bak)
+        else:
+            shutil.copy2(path, bak)
+    return bak
+
+
+@contextlib.contextmanager
+def _signals_held():
+    """SIGINT and SIGTERM held back (delivered on leaving): a rollback is not cut short."""
+    sigs = {signal.SIGINT, signal.SIGTERM}
+    try:
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, sigs)
+    except (AttributeError, OSError, ValueError):
+        old = None
+    try:
+        yield
+    finally:
+        if old is not None:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def _placed(tmp, path):
+    """Whether ``tmp`` has been put under ``path`` (a rename or a hard link done)."""
+    if not os.path.lexists(tmp):
+        return True
+    try:
+        return os.path.samefile(tmp, path)
+    except OSError:
+        return False
 
 
 class Transaction:
@@ -517,6 +628,7 @@ class Transaction:
     def __init__(self, force=None):
         self.force = _FORCE.get() if force is None else force
         self.staged = []  # (tmp, target)
+        self._names = {}  # tmp -> the name as given (for messages)
 
     def __enter__(self):
         return self
@@ -550,6 +662,7 @@ class Transaction:
         except OSError as exc:
             raise OutputError(f"{shown(shown_as)}: cannot write ({_os_reason(exc)})") from None
         self.staged.append((tmp, path))
+        self._names[tmp] = shown_as
         try:
             with os.fdopen(fd, "w+b") as fh:
                 write(fh)
@@ -576,31 +689,100 @@ class Transaction:
 
         return self.stage(path, write)
 
+    def _exclusive(self, path):
+        return not os.path.lexists(path) if self.force is None else not self.force
+
+    def check(self):
+        """Check every staged target before the first is put in place: a regular file or
+        absent (absent unless ``--force``), no two on one path, none an input of the
+        command (its session's plans). Outputs named only after the work (the report's
+        figures) are checked here at the latest."""
+        session = _SESSION.get()
+        ins = session.inputs if session is not None else []
+        seen = []
+        for tmp, path in self.staged:
+            name = self._names.get(tmp, path)
+            try:
+                lst = os.lstat(path)
+            except FileNotFoundError:
+                lst = None
+            except OSError as exc:
+                raise UsageError(f"{shown(name)}: {_os_reason(exc)}") from None
+            if lst is not None:
+                if not (stat.S_ISREG(lst.st_mode) or stat.S_ISLNK(lst.st_mode)):
+                    raise UsageError(f"{shown(name)}: is {describe_mode(lst.st_mode)}, not a "
+                                     "regular file; not overwritten")
+                if self._exclusive(path):
+                    raise UsageError(f"{shown(name)}: exists (was created meanwhile?); not "
+                                     "overwritten (use --force to overwrite)")
+            for src in ins:
+                if _key(src) == _key(path) or _key(src) == _key(name) or (
+                        lst is not None and _same(src, path)):
+                    raise UsageError(f"{shown(name)}: is also an input; not overwritten")
+            for prev in seen:
+                if _key(prev) == _key(path):
+                    raise UsageError(f"{shown(name)}: given as two outputs of one command")
+            seen.append(path)
+
     def commit(self):
-        """Put every staged file under its final name (all or nothing)."""
+        """Put every staged file under its final name, all or nothing.
+
+        Every target is checked first (:meth:`check`). A target that is replaced is kept
+        as ``.NAME.PID.old`` (a hard link) until the last rename is done; an error or an
+        interruption before then puts back every file this commit replaced and removes
+        every name it created. One that lands after the last rename leaves the outputs
+        in place (the commit is complete) and is raised.
+        """
         interrupt.check()
-        created = []
+        self.check()
+        steps = []  # [tmp, path, backup or None, placed]
         current = None
         try:
             for tmp, path in self.staged:
-                current = path
-                if self.force is None:
-                    exclusive = not os.path.lexists(path)
-                else:
-                    exclusive = not self.force
-                if _commit_one(tmp, path, exclusive):
-                    created.append(path)
+                current = self._names.get(tmp, path)
+                exclusive = self._exclusive(path)
+                step = [tmp, path, None, False]
+                steps.append(step)
+                if not exclusive and os.path.lexists(path):
+                    step[2] = _backup(path)
+                _commit_one(tmp, path, exclusive)
+                step[3] = True
         except BaseException as exc:
-            for path in created:  # undo: the names this commit made are removed again
-                with contextlib.suppress(OSError):
-                    os.unlink(path)
+            if steps and not steps[-1][3]:
+                steps[-1][3] = _placed(steps[-1][0], steps[-1][1])
+            if len(steps) == len(self.staged) and all(st[3] for st in steps):
+                self._finish(steps)  # the last rename was done: complete
+                raise
+            with _signals_held():
+                self._rollback(steps)
             if isinstance(exc, OSError):
                 raise OutputError(f"{shown(current)}: cannot write "
                                   f"({_os_reason(exc)}); nothing written") from None
             raise
+        self._finish(steps)
+
+    def _finish(self, steps):
+        with _signals_held():
+            for _, _, bak, _ in steps:
+                if bak is not None:
+                    with contextlib.suppress(OSError):
+                        os.unlink(bak)
+            for parent in {_parent(p) for _, p in self.staged}:
+                _fsync_dir(parent)
+            self.staged = []
+
+    def _rollback(self, steps):
+        """Undo the renames of ``steps``: replaced files back, created names removed."""
+        for _tmp, path, bak, placed in reversed(steps):
+            with contextlib.suppress(OSError):
+                if placed and bak is not None:
+                    os.replace(bak, path)
+                elif placed:
+                    os.unlink(path)
+                elif bak is not None:
+                    os.unlink(bak)
         for parent in {_parent(p) for _, p in self.staged}:
             _fsync_dir(parent)
-        self.staged = []
 
 
 def guarded(fh):

@@ -27,7 +27,7 @@ h5py's TypeError. The one-line rule and "nothing written" held.
 The final rename: ``slow_io.py`` pauses in ``os.replace`` onto a final name and creates a
 mark file first; the test polls for the mark and signals while the process is between
 the last interruption check and the rename (or, ``after``, just after the first rename of
-several).
+several: the commit puts back what it had done, so nothing is left either).
 """
 
 import os
@@ -190,25 +190,18 @@ def test_signal_just_after_the_final_rename(inputs, tmp_path):
     assert read_log(work / "s.h5").n == 3000 and temps(work) == []
 
 
-# Several outputs renamed one by one: all or nothing? A signal before the first final
-# rename leaves nothing (compensate, report, identify); one just after it is a known
-# defect, kept as strict xfails (in the slow suite) so that a fix shows as an XPASS.
-PARTIAL_SET = ("outputs are renamed one by one with no rollback (replay.py's final loop, "
-               "log._renamed_together): a signal after the first rename leaves that output "
-               "without the others")
-
-
-def xfail(reason):
-    return [pytest.mark.slow, pytest.mark.xfail(strict=True, reason=reason)]
-
-
+# Several outputs renamed one by one: all or nothing. A signal before the first final
+# rename leaves nothing; one just after the first of several renames is rolled back by
+# the output layer's commit (the names it created removed, the files it replaced put
+# back from their ``.NAME.PID.old`` hard links), so it leaves nothing either (these were
+# strict xfails, PARTIAL_SET, until the rollback).
 @pytest.mark.parametrize("name, after", [
     ("compensate", False),
-    pytest.param("compensate", True, marks=xfail(PARTIAL_SET)),
-    ("report", False),  # the output layer's Transaction: fixed (was LEAKED_TEMP)
-    pytest.param("report", True, marks=xfail(PARTIAL_SET)),
+    ("compensate", True),
+    ("report", False),
+    ("report", True),
     ("identify", False),
-    pytest.param("identify", True, marks=xfail(PARTIAL_SET)),
+    pytest.param("identify", True, marks=pytest.mark.slow),
 ])
 def test_signal_during_the_renames_of_several_outputs(inputs, tmp_path, name, after):
     work, mark = tmp_path / "work", tmp_path / "mark"
@@ -223,6 +216,28 @@ def test_signal_during_the_renames_of_several_outputs(inputs, tmp_path, name, af
     assert_interrupted(rc, out, err)
     assert temps(work) == []
     assert_nothing_written(work, targets)
+
+
+@pytest.mark.parametrize("sig", SIGNALS, ids=["SIGINT", "SIGTERM"])
+def test_signal_after_the_first_forced_rename_puts_the_old_files_back(inputs, tmp_path,
+                                                                      sig):
+    """``--force`` over existing outputs, the signal just after the first is replaced:
+    both keep their old bytes (the replaced one restored from its backup), no backup or
+    temporary file is left."""
+    work, mark = tmp_path / "work", tmp_path / "mark"
+    work.mkdir()
+    mark.mkdir()
+    args, targets = command("report", inputs)
+    for t in targets:
+        (work / t).write_text(f"old {t}\n")
+    rc, out, err, _ = signal_when(
+        SLOW_IO + [str(a) for a in args] + ["--force"], work, sig,
+        lambda: (mark / "renaming").exists(),
+        env(FCLS_TEST_RENAME_DELAY=WRITE_DELAY, FCLS_TEST_RENAME_MARK=mark,
+            FCLS_TEST_RENAME_AFTER=1))
+    assert_interrupted(rc, out, err)
+    assert {t: (work / t).read_text() for t in targets} == {t: f"old {t}\n" for t in targets}
+    assert sorted(p.name for p in work.iterdir()) == sorted(targets)
 
 
 # The real writes, unpaused: long runs whose temporary file lives long enough (about 1 s
