@@ -29,6 +29,12 @@ Examples:
 """
 
 
+# Paths are checked by the command (an unreadable input is a data error, exit 1, in the
+# reader's words), not by click's readable check (a usage error, exit 2).
+OUT_FILE = click.Path(dir_okay=False, readable=False)
+OUT_DIR = click.Path(file_okay=False, readable=False)
+
+
 class CommandError(click.ClickException):
     """A one-line error with its own exit status (1 data, 2 usage)."""
 
@@ -37,13 +43,18 @@ class CommandError(click.ClickException):
         self.exit_code = exit_code
 
     def show(self, file=None):
-        _echo(f"fcls: error: {self.format_message()}", err=True)
+        _echo(f"fcls: error: {outputs.oneline(self.format_message(), 1000)}", err=True)
 
 
 class FclsGroup(click.Group):
     """Turns library errors into one-line messages; SIGTERM behaves like Ctrl-C."""
 
     def invoke(self, ctx):
+        if not _stdout_open():
+            # nothing could be reported (and fd 1 would be reused by the first file
+            # opened): refused before any work, nothing written
+            raise CommandError("standard output is closed; nothing done (redirect it to "
+                               "/dev/null to discard it)", 1)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             try:
@@ -67,13 +78,14 @@ class FclsGroup(click.Group):
     def _invoke_checked(self, ctx):
         try:
             result = super().invoke(ctx)
-            sys.stdout.flush()  # a full stdout device is an error here, not at exit
+            if sys.stdout is not None:
+                sys.stdout.flush()  # a full stdout device is an error here, not at exit
             return result
         except FclsError as exc:
-            raise CommandError(shown(str(exc), 400), exc.exit_code) from None
+            raise CommandError(outputs.oneline(str(exc), 400), exc.exit_code) from None
         except click.UsageError as exc:
             # click's own usage errors: keep them to one line as well
-            raise CommandError(shown(exc.format_message(), 400), 2) from None
+            raise CommandError(outputs.oneline(exc.format_message(), 400), 2) from None
         except (click.ClickException, click.exceptions.Exit, click.Abort, KeyboardInterrupt,
                 SystemExit):
             raise
@@ -103,6 +115,21 @@ def _echo(message, err=False):
     """``click.echo`` of text that may hold undecodable file names (shown as U+FFFD)."""
     text = str(message).encode("utf-8", "surrogateescape").decode("utf-8", "replace")
     click.echo(text, err=err)
+
+
+def _stdout_open():
+    """Whether standard output can be written (not closed, as by ``>&-``)."""
+    if sys.stdout is None:  # Python's stdout when descriptor 1 was closed at start
+        return False
+    try:
+        fd = sys.stdout.fileno()
+    except (OSError, ValueError, AttributeError):  # a stream without a descriptor
+        return not getattr(sys.stdout, "closed", False)
+    try:
+        os.fstat(fd)
+    except OSError:
+        return False
+    return True
 
 
 def _silence_stdout():
@@ -178,6 +205,10 @@ def main(ctx, verbose, quiet):
     interrupt.install()
     logging.getLogger("matplotlib").setLevel(logging.ERROR)
     ctx.obj = Verbosity(-1 if quiet else verbose)
+    import fcls_cli
+
+    if fcls_cli.CACHE_NOTE:  # an unwritable cache directory is not an error
+        ctx.obj.info(f"note: {fcls_cli.CACHE_NOTE}")
 
 
 def _set_verbosity(ctx, param, value):
@@ -232,9 +263,9 @@ def run_options(f):
                      help="Parameter preset: fcls2001 or spreeuwers1999."),
         click.option("--set", "sets", multiple=True, metavar="SECTION.KEY=VALUE",
                      help="Set one configuration key (repeatable; see `fcls keys`)."),
-        click.option("--config", "config_file", type=click.Path(),
+        click.option("--config", "config_file", type=click.Path(readable=False),
                      help="TOML file with the same sections and keys as --set."),
-        click.option("--params", "params_file", type=click.Path(),
+        click.option("--params", "params_file", type=click.Path(readable=False),
                      help="Plant parameters: a [plant] table (as `fcls identify` writes)."),
         click.option("--seed", type=int, default=None, help="Random seed (default 0)."),
     ]
@@ -250,7 +281,7 @@ def run_options(f):
 @click.option("--duration", type=float, default=None, help="Run length in s (default 20).")
 @click.option("--compensator", default=None, help="Compensator name (default none).")
 @click.option("--title", default="", help="Free text stored in the log.")
-@click.option("-o", "--output", "out", required=True, type=click.Path(dir_okay=False),
+@click.option("-o", "--output", "out", required=True, type=OUT_FILE,
               help="Output log (HDF5).")
 @click.option("--force", is_flag=True, help="Overwrite an existing output.")
 @click.pass_obj
@@ -292,18 +323,18 @@ Examples:
 
 @main.command(epilog=EPILOG_COMPENSATE)
 @verbosity_options
-@click.argument("log", type=click.Path())
-@click.option("-o", "--output", "out_dir", required=True, type=click.Path(file_okay=False),
+@click.argument("log", type=click.Path(readable=False))
+@click.option("-o", "--output", "out_dir", required=True, type=OUT_DIR,
               help="Output directory: one replay log per compensator, <label>.h5.")
 @click.option("--compensator", "specs", multiple=True, metavar="[LABEL=]NAME[:KEY=VALUE,...]",
               help="Compensator to replay (repeatable; default: all). `none` is always added.")
-@click.option("--params", "params_file", type=click.Path(),
+@click.option("--params", "params_file", type=click.Path(readable=False),
               help="Identified plant ([plant] table); required for a rig log.")
 @click.option("--set", "sets", multiple=True, metavar="SECTION.KEY=VALUE",
               help="Run keys (sensors, controller, ...), or compensator.KEY / NAME.KEY.")
 @click.option("--train-periods", type=int, default=None,
               help="Reference periods a learning compensator trains for first (default 150).")
-@click.option("--weights", type=click.Path(),
+@click.option("--weights", type=click.Path(readable=False),
               help="Start learning compensators from the weights saved in this log.")
 @click.option("--open-loop", is_flag=True,
               help="Run each compensator on the logged signals, with no plant.")
@@ -368,12 +399,12 @@ Examples:
 
 @main.command(epilog=EPILOG_REPORT)
 @verbosity_options
-@click.argument("logs", nargs=-1, required=True, type=click.Path())
-@click.option("-o", "--output", "out", required=True, type=click.Path(dir_okay=False),
+@click.argument("logs", nargs=-1, required=True, type=click.Path(readable=False))
+@click.option("-o", "--output", "out", required=True, type=OUT_FILE,
               help="The HTML report (one self-contained file).")
-@click.option("--json", "json_path", type=click.Path(dir_okay=False),
+@click.option("--json", "json_path", type=click.Path(dir_okay=False, readable=False),
               help="Also write the metrics as JSON.")
-@click.option("--csv", "csv_path", type=click.Path(dir_okay=False),
+@click.option("--csv", "csv_path", type=click.Path(dir_okay=False, readable=False),
               help="Also write one CSV row per run.")
 @click.option("--baseline", default="none", show_default=True,
               help="Label or compensator of the baseline run.")
@@ -398,7 +429,7 @@ Examples:
               help="Bootstrap resamples of the reversals.")
 @click.option("--seed", type=int, default=1, show_default=True,
               help="Seed of the bootstrap.")
-@click.option("--figures", "figures_dir", type=click.Path(file_okay=False),
+@click.option("--figures", "figures_dir", type=click.Path(file_okay=False, readable=False),
               help="Also write every figure as PNG into this directory.")
 @click.option("--force", is_flag=True, help="Overwrite existing outputs.")
 @click.pass_obj
@@ -419,7 +450,9 @@ def report(v, logs, out, json_path, csv_path, baseline, title, thesis, pre, post
     with _outputs(v, force):
         outputs.plan([out, json_path, csv_path], logs, force, [figures_dir],
                      may_create_dirs=False)
-        outputs.check_pattern_free(figures_dir, "scenario*-*.png", force, "a figure")
+        outputs.check_pattern_free(figures_dir, "scenario*-*.png", force, "a figure", logs)
+        outputs.check_not_in_pattern([out, json_path, csv_path], figures_dir,
+                                     "scenario*-*.png", "a figure of --figures")
         rep = make_report(logs, out, json_path, csv_path, baseline, options, title, command,
                           thesis, force, figures_dir=figures_dir)
     v.result(f"wrote {out}: {len(rep.inputs)} logs in {len(rep.scenarios)} scenario(s)")
@@ -448,10 +481,10 @@ Examples:
 
 @main.command(epilog=EPILOG_IDENTIFY)
 @verbosity_options
-@click.argument("logs", nargs=-1, required=True, type=click.Path())
-@click.option("-o", "--output", "out", required=True, type=click.Path(dir_okay=False),
+@click.argument("logs", nargs=-1, required=True, type=click.Path(readable=False))
+@click.option("-o", "--output", "out", required=True, type=OUT_FILE,
               help="The parameter file (TOML; its [plant] table is --params for other commands).")
-@click.option("--report", "report_path", type=click.Path(dir_okay=False),
+@click.option("--report", "report_path", type=click.Path(dir_okay=False, readable=False),
               help="Also write an HTML report of the fits.")
 @click.option("--experiment", "experiments", multiple=True, metavar="NAME",
               help="The experiment of the logs (once: every log; repeated: each log in order): "
@@ -510,13 +543,13 @@ Examples:
 
 @main.command("import", epilog=EPILOG_IMPORT)
 @verbosity_options
-@click.argument("files", nargs=-1, required=True, type=click.Path())
-@click.option("-o", "--output", "out", required=True, type=click.Path(),
+@click.argument("files", nargs=-1, required=True, type=click.Path(readable=False))
+@click.option("-o", "--output", "out", required=True, type=click.Path(readable=False),
               help="The log to write (several files: one log, one run per file); or a "
                    "directory (existing, or ending in /): one log per file, STEM.h5.")
 @click.option("--columns", default=None, metavar="SIG,SIG,... | SIG=COL,...",
               help="Column map: signals in column order, or SIGNAL=NAME/INDEX pairs.")
-@click.option("--mapping", type=click.Path(),
+@click.option("--mapping", type=click.Path(readable=False),
               help="TOML with [columns], [calibration.SIGNAL] gain/offset, [import] rate_hz, "
                    "and the rig's [sensors], [plant], [controller], [run] keys.")
 @click.option("--calibration", multiple=True, metavar="SIGNAL=GAIN,OFFSET",
@@ -564,8 +597,8 @@ Run again with the same spec and -o to resume: finished points are skipped.
 
 @main.command(epilog=EPILOG_SWEEP)
 @verbosity_options
-@click.argument("spec_file", required=False, type=click.Path(dir_okay=False))
-@click.option("-o", "--output", "study", required=True, type=click.Path(file_okay=False),
+@click.argument("spec_file", required=False, type=click.Path(dir_okay=False, readable=False))
+@click.option("-o", "--output", "study", required=True, type=OUT_DIR,
               help="Study directory: results.csv, results.h5, report.html, spec.json, journal.")
 @click.option("--compensator", "compensators", multiple=True,
               metavar="[LABEL=]NAME[:KEY=VALUE,...]", help="Compensator (repeatable).")
@@ -577,7 +610,7 @@ Run again with the same spec and -o to resume: finished points are skipped.
               help="N random settings of the swept keys instead of the grid.")
 @click.option("--plants", type=int, default=None, metavar="N",
               help="Monte Carlo over N plants drawn from --params' uncertainties.")
-@click.option("--params", "params_file", type=click.Path(dir_okay=False),
+@click.option("--params", "params_file", type=click.Path(dir_okay=False, readable=False),
               help="Identified PARAMS.toml (fcls identify): the plant and its uncertainties.")
 @click.option("--set", "sets", multiple=True, metavar="SECTION.KEY=VALUE",
               help="A run key of every point (repeatable).")
@@ -617,7 +650,7 @@ def sweep(v, spec_file, study, compensators, grid, ranges, random_n, plants, par
 
 @main.command()
 @verbosity_options
-@click.argument("log", type=click.Path(dir_okay=True))
+@click.argument("log", type=click.Path(readable=False))
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @click.pass_obj
 def info(v, log, as_json):
