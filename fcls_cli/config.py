@@ -329,14 +329,12 @@ def check_controller(ctrl):
 
 def read_toml(path):
     """Read a TOML file, with one-line errors naming the file."""
+    from fcls_cli.inputs import read_bytes
+
     path = Path(path)
+    data = read_bytes(path, UsageError, what="TOML file")
     try:
-        with path.open("rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise UsageError(f"{path}: no such file") from None
-    except OSError as exc:
-        raise UsageError(f"{path}: cannot read ({exc.strerror})") from None
+        return tomllib.loads(data.decode("utf-8"))
     except UnicodeDecodeError as exc:
         raise UsageError(f"{path}: not UTF-8 text (byte {exc.start}); expected a TOML "
                          "file") from None

@@ -166,13 +166,10 @@ class Mapping:
 
 
 def _read_mapping_doc(path):
+    from fcls_cli.inputs import read_bytes
+
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise UsageError(f"{path}: no such file") from None
-    except OSError as exc:
-        raise UsageError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    data = read_bytes(path, UsageError, what="mapping")
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
@@ -399,8 +396,9 @@ def _check_t(path, t):
 
 
 def _read_run(path, cols, cal, delimiter):
-    if not path.is_file():
-        raise DataError(f"{path}: no such file")
+    from fcls_cli.inputs import check_file
+
+    check_file(path, DataError)
     if path.suffix.lower() == ".mat":
         raw = _read_mat(path, cols)
         layout = ("MATLAB file",)

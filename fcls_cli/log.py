@@ -537,11 +537,10 @@ def read_log(path, signals=None):
     DataError
         With a one-line message naming the file and the item.
     """
+    from fcls_cli.inputs import check_file
+
     path = Path(path)
-    if not path.exists():
-        raise DataError(f"{path}: no such file")
-    if path.is_dir():
-        raise DataError(f"{path}: is a directory, not a log")
+    check_file(path, DataError, directory="is a directory, not a log")
     try:
         ok = h5py.is_hdf5(path)
     except OSError as exc:
