@@ -55,6 +55,7 @@ from fcls_cli.compensators.base import (
     N_IN,
 )
 from fcls_cli.config import SENSORS, to_json
+from fcls_cli.errors import UsageError
 from fcls_cli.log import Log
 from fcls_cli.metrics import run_metrics
 from fcls_cli.model import friction
@@ -109,6 +110,7 @@ EVENTS = {
     2: "safeguard: velocity limit",
     3: "diverged: plant state not finite",
     4: "diverged: compensator output not finite",
+    5: "diverged: a logged signal not finite",  # found after the kernel: first_nonfinite
 }
 
 F8 = types.float64
@@ -369,7 +371,46 @@ def build_reference(cfg, t, reference_signals=None):
     if reference_signals is not None:
         return reference_signals
     ref = REFERENCES[cfg["reference"]["name"]]
-    return ref.build(cfg["reference"], t)
+    with np.errstate(all="ignore"):
+        signals = ref.build(cfg["reference"], t)
+    check_reference(cfg, signals, t)
+    return signals
+
+
+def check_reference(cfg, ref, t):
+    """Refuse (exit 2, before the run) a generator's keys whose reference is not finite,
+    such as ``reference.omega=1e308`` (``a_ref = amplitude omega`` overflows): a log
+    holds finite samples only, so no run of them could be written."""
+    for name in ("v_ref", "x_ref", "a_ref", "u_ff"):
+        values = np.asarray(getattr(ref, name), float)
+        bad = np.flatnonzero(~np.isfinite(values))
+        if len(bad):
+            r = cfg["reference"]
+            keys = ", ".join(f"reference.{k} = {v:g}" for k, v in sorted(r.items())
+                             if isinstance(v, float))
+            raise UsageError(f"the {r['name']} reference is not finite ({name} at t = "
+                             f"{float(t[bad[0]]):g} s) with {keys}; choose smaller values")
+
+
+def first_nonfinite(out, comp_tr, start, stop):
+    """``(column, signal name)`` of the first of columns ``start..stop`` of ``out`` or
+    ``comp_tr`` holding a non-finite value, or None.
+
+    An overflow the kernel does not stop on (``u_fb`` with ``controller.K=1e308``: the
+    actuator's limits keep the plant finite) would reach the log, which holds finite
+    samples only; the run stops before that sample instead, as after a divergence.
+    """
+    if stop <= start:
+        return None
+    ok = np.isfinite(out[:, start:stop]).all(axis=0)
+    if comp_tr.shape[0]:
+        ok &= np.isfinite(comp_tr[:, start:stop]).all(axis=0)
+    if ok.all():
+        return None
+    k = start + int(np.argmin(ok))
+    rows = np.flatnonzero(~np.isfinite(out[:, k]))
+    name = SIGNALS[int(rows[0])][0] if len(rows) else "a compensator trace"
+    return k, name
 
 
 def simulate(cfg, reference=None, comp_state=None, load=None, progress=None, chunk=200_000,
@@ -423,18 +464,23 @@ def simulate(cfg, reference=None, comp_state=None, load=None, progress=None, chu
     ls = new_loop_state(sens_p)
     ev = np.zeros(3)
     done = 0
+    overflow = None
     while done < n:
         k1 = min(done + chunk, n)
         run_loop(done, k1, plant_p, ctrl_p, sens_p, safe_p, refs, np.asarray(ref.u_ff, float),
                  noise, load_fn, load_p, comp.kernel, comp_p, comp_s, comp_tr, out, ls, ev)
-        done = int(ev[0])
+        overflow = first_nonfinite(out, comp_tr, done, int(ev[0]))
+        done = int(ev[0]) if overflow is None else overflow[0]
         interrupt.check()
         if progress is not None:
             progress(done)
-        if ev[1] != 0:
+        if ev[1] != 0 or overflow is not None:
             break
     events = []
-    if ev[1] != 0:
+    if overflow is not None:
+        events.append({"t": float(overflow[0] * dt), "reason": f"diverged: {overflow[1]} not "
+                       "finite"})
+    elif ev[1] != 0:
         events.append({"t": float(ev[2]), "reason": EVENTS[int(ev[1])]})
     signals = {name: out[i, :done] for i, (name, _) in enumerate(SIGNALS)}
     units = dict(SIGNALS)
@@ -519,9 +565,12 @@ def simulate_stream(cfg, sink, comp_state=None, progress=None, chunk=200_000, ti
     ls = new_loop_state(sens_p)
     ev = np.zeros(3)
     done, x_start, ctrl_p = 0, None, None
+    overflow = None
     while done < n:
         k1 = min(done + chunk, n)
         refs, u_ff, ref = _chunk_reference(cfg, gen, done, k1, n, x_start)
+        if not (np.isfinite(refs).all() and np.isfinite(u_ff).all()):
+            check_reference(cfg, ref, np.arange(done, done + len(ref.v_ref)) / fs)
         if ctrl_p is None:
             ctrl_p = pack_controller(cfg["controller"], dt, ref.mode)
         x_start = refs[1, -1]
@@ -531,16 +580,23 @@ def simulate_stream(cfg, sink, comp_state=None, progress=None, chunk=200_000, ti
         run_loop_at(done, k1, done, n, plant_p, ctrl_p, sens_p, safe_p, refs, u_ff, noise,
                     load_fn, load_p, comp.kernel, comp_p, comp_s, comp_tr, out, ls, ev)
         got = int(ev[0]) - done
+        overflow = first_nonfinite(out, comp_tr, 0, got)
+        if overflow is not None:
+            got = overflow[0]
+            overflow = (done + got, overflow[1])
         sink.append({name: out[i, :got] for i, (name, _) in enumerate(SIGNALS)},
                     {name: comp_tr[i, :got] for i, (name, _) in enumerate(comp.trace)})
-        done = int(ev[0])
+        done += got
         interrupt.check()
         if progress is not None:
             progress(done)
-        if ev[1] != 0:
+        if ev[1] != 0 or overflow is not None:
             break
     events = []
-    if ev[1] != 0:
+    if overflow is not None:
+        events.append({"t": float(overflow[0] * dt), "reason": f"diverged: {overflow[1]} not "
+                       "finite"})
+    elif ev[1] != 0:
         events.append({"t": float(ev[2]), "reason": EVENTS[int(ev[1])]})
     sink.finish(events, comp.final_state(comp_s))
     return StreamedRun(attrs=stream_layout(cfg, title, label)[0], events=events, n=done,
