@@ -171,12 +171,48 @@ def run_sweep(spec, study, workers=None, scheduler=None, force=False, quiet=Fals
     -------
     SweepOutcome
     """
-    from fcls_cli.sweep import report as reportmod
-
     study = Path(study)
     points, groups, draws = prepare(spec)
     journal, same = plan_study(study, spec, spec_path, force)
     ex = executor or make_executor(workers, scheduler)  # a bad address: nothing written
+    created = not study.exists()
+    try:
+        return _run_planned(spec, study, ex, executor, points, groups, draws, journal, same,
+                            quiet, stream, fcls_command)
+    except outputs.OutputError as exc:
+        if created:
+            _remove_new_study(study, journal)
+        if journal.holds_points():
+            raise outputs.OutputError(f"{exc}; the finished points are saved in "
+                                      f"{outputs.shown(journal.path)}: run the same command "
+                                      "again to resume") from None
+        raise
+    except Exception:
+        if created:
+            _remove_new_study(study, journal)
+        raise
+
+
+def _remove_new_study(study, journal):
+    """A study directory this run created and that holds no finished point (a full disk
+    at the first point, an error before any): removed, so a failed run leaves nothing."""
+    if journal.holds_points():
+        return
+    for name in (store.JOURNAL, "spec.json", *OUTPUTS):
+        p = study / name
+        if p.is_file() and not p.is_symlink():
+            p.unlink()
+    outputs.remove_stale(study)
+    try:
+        study.rmdir()
+    except OSError:
+        pass  # it holds something else: left as it is
+
+
+def _run_planned(spec, study, ex, executor, points, groups, draws, journal, same, quiet,
+                 stream, fcls_command):
+    from fcls_cli.sweep import report as reportmod
+
     try:
         study.mkdir(exist_ok=True)
         if not same:

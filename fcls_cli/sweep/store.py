@@ -12,6 +12,7 @@ table, the HDF5 file and the report are written through :mod:`fcls_cli.outputs`.
 from __future__ import annotations
 
 import csv
+import errno
 import io
 import json
 import math
@@ -66,12 +67,26 @@ class Journal:
         """Record one finished point durably (one write, then fsync)."""
         line = json.dumps({"point": index, "row": row, "bumps": bumps},
                           separators=(",", ":")) + "\n"
-        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
+        data = line.encode("utf-8")
         try:
-            os.write(fd, line.encode("utf-8"))
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+            fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
+            try:
+                if os.write(fd, data) != len(data):
+                    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+        except OSError as exc:  # a full disk: the journal named, not "standard output"
+            raise outputs.OutputError(f"{outputs.shown(self.path)}: cannot write "
+                                      f"({exc.strerror or type(exc).__name__})") from None
+
+    def holds_points(self):
+        """Whether the journal holds a finished point (a complete line)."""
+        try:
+            with open(self.path, "rb") as fh:
+                return b"\n" in fh.read(1 << 16)
+        except OSError:
+            return False
 
     def remove(self):
         if self.path.exists():
