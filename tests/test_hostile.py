@@ -12,6 +12,7 @@ import hashlib
 import json
 import multiprocessing
 import os
+import shutil
 import signal
 import stat
 import subprocess
@@ -29,9 +30,10 @@ from fcls_cli.errors import FclsError
 from fcls_cli.log import read_log
 from fcls_cli.loop import simulate
 from tests.conftest import make_config
+from tests.observe import Observer, assert_clean, tally
 
 FCLS = [sys.executable, "-m", "fcls_cli"]
-TALLY = {}
+CASES = []  # every case's observation (tests.observe.Case), in the order run
 ROOT = os.geteuid() == 0
 
 
@@ -69,37 +71,33 @@ def work(tmp_path, base, monkeypatch):
     return tmp_path
 
 
+def record(case):
+    """Keep a case's observation for the tally, then fail its test if it is unclean."""
+    CASES.append(case)
+    assert_clean(case)
+    return case
+
+
 def run_case(kind, work, args, inputs=(), outs=(), codes=(0, 1, 2), expect=None, env=None,
              keep=()):
-    """Run ``fcls ARGS`` in-process and check the promise; count the case under ``kind``."""
-    inputs = [work / p for p in inputs]
-    before = {p: sha(p) for p in inputs}
-    present = {o for o in outs if os.path.lexists(work / o)}
-    existing = {work / o: sha(work / o) for o in present
-                if (work / o).is_file() and not (work / o).is_symlink()}
+    """Run ``fcls ARGS`` in-process, observe what it did (:mod:`tests.observe`), record it
+    under ``kind`` and check the promise on the observation."""
+    obs = Observer(work, inputs, outs, keep)
     r = CliRunner(env=env).invoke(main, [str(a) for a in args])
-    err, out = r.stderr, r.output
-    tally = TALLY.setdefault(kind, {"cases": 0, "clean": 0, "errors": 0, "ok": 0})
-    tally["cases"] += 1
-    assert "Traceback" not in out and "internal error" not in out, out
-    assert r.exit_code in codes, (r.exit_code, out)
-    if r.exit_code:
-        assert err.count("\n") == 1 and err.startswith("fcls: error: "), err
-        assert len(err) < 700, err
-        for o in outs:
-            p = work / o
-            if p in existing:
-                assert p.is_file() and sha(p) == existing[p], f"{o} changed on error"
-            elif o not in present:
-                assert not os.path.lexists(p), f"{o} written on error"
-    if expect is not None:
-        assert expect in err, (expect, err)
-    assert [p for p in stray(work) if p not in keep] == [], stray(work)
-    for p, h in before.items():
-        assert sha(p) == h, f"input {p.name} changed"
-    tally["clean"] += 1
-    tally["errors" if r.exit_code else "ok"] += 1
+    record(obs.finish(kind, args, r.exit_code, r.stderr, r.output, codes, expect))
     return r
+
+
+def run_process(kind, work, argv, inputs=(), outs=(), codes=(0, 1, 2), expect=None,
+                stdout=subprocess.PIPE, keep=(), **kwargs):
+    """:func:`run_case` for a real ``fcls`` process (``argv`` after ``fcls``)."""
+    obs = Observer(work, inputs, outs, keep)
+    r = subprocess.run(FCLS + [str(a) for a in argv], cwd=work, stdout=stdout,
+                       stderr=subprocess.PIPE, timeout=300, **kwargs)
+    err = r.stderr.decode("utf-8", "replace")
+    out = r.stdout.decode("utf-8", "replace") if isinstance(r.stdout, bytes) else ""
+    record(obs.finish(kind, argv, r.returncode, err, out, codes, expect))
+    return r, err
 
 
 # -- outputs that are inputs ------------------------------------------------------------
@@ -191,7 +189,7 @@ def test_fifo_directory_and_symlinks(work):
     (work / "real" / "old.h5").write_bytes(b"old")
     os.symlink("real/old.h5", work / "link.h5")
     run_case("special_file", work, ["simulate", "--duration", "1", "-o", "link.h5", "--force"],
-             (), (), (0,))
+             (), ("link.h5",), (0,))
     assert os.path.islink(work / "link.h5") and read_log(work / "real" / "old.h5").n == 1000
     os.symlink("/dev/null", work / "devlink.h5")
     run_case("special_file", work, ["simulate", "--duration", "1", "-o", "devlink.h5",
@@ -213,7 +211,7 @@ def test_non_utf8_names(work):
     out = os.fsdecode(b"o\xff.h5")
     (work / src).write_text((work / "a.csv").read_text())
     run_case("odd_name", work, ["import", src, "--columns", "t,x_m,v_m,u", "-o", out],
-             [src], (), (0,))
+             [src], (out,), (0,))
     run_case("odd_name", work, ["info", out], [out], (), (0,))
 
 
@@ -301,7 +299,8 @@ def test_real_full_disk(work, small_tmpfs):
              (0, 1)),
             (["compensate", "a.h5", "-o", small_tmpfs / "rep", "--compensator", "coulomb"],
              (1,))):
-        r = run_case("disk_full_real", work, args, ["a.h5", "a.csv"], (), codes)
+        r = run_case("disk_full_real", work, args, ["a.h5", "a.csv"], (small_tmpfs / "i.h5",),
+                     codes)
         assert "Exception ignored" not in r.output
         if r.exit_code:
             assert "No space left on device" in r.stderr
@@ -311,14 +310,8 @@ def test_real_full_disk(work, small_tmpfs):
 
 def test_stdout_on_a_full_device(work):
     with open("/dev/full", "w") as full:
-        r = subprocess.run(FCLS + ["info", "a.h5"], stdout=full, stderr=subprocess.PIPE,
-                           cwd=work, text=True, timeout=120)
-    tally = TALLY.setdefault("stdout_full", {"cases": 0, "clean": 0, "errors": 0, "ok": 0})
-    tally["cases"] += 1
-    assert r.returncode == 1 and r.stderr.count("\n") == 1 and "Traceback" not in r.stderr, \
-        r.stderr
-    tally["clean"] += 1
-    tally["errors"] += 1
+        run_process("stdout_full", work, ["info", "a.h5"], ["a.h5"], (), (1,),
+                    "standard output", stdout=full)
 
 
 def test_unwritable_directory(work, tmp_path):
@@ -359,38 +352,41 @@ def _exclusive_writer(target, text, barrier, queue):
 def test_two_exclusive_creates(tmp_path):
     """Two processes stage the same new output and commit at once: one wins, cleanly."""
     ctx = multiprocessing.get_context("fork")
-    target = tmp_path / "new.h5"
+    target = tmp_path / "new.txt"
     barrier, queue = ctx.Barrier(2), ctx.Queue()
     procs = [ctx.Process(target=_exclusive_writer, args=(target, s, barrier, queue))
              for s in ("first", "second")]
     for p in procs:
         p.start()
+    obs = Observer(tmp_path, outs=["new.txt"])
     results = [queue.get(timeout=60) for _ in procs]
     for p in procs:
         p.join(timeout=60)
-    tally = TALLY.setdefault("concurrency", {"cases": 0, "clean": 0, "errors": 0, "ok": 0})
-    tally["cases"] += 1
-    assert sorted(r[0] for r in results) == ["lost", "ok"], results
-    winner = next(r[1] for r in results if r[0] == "ok")
-    loser = next(r[1] for r in results if r[0] == "lost")
-    assert target.read_text() == winner and "created meanwhile" in loser
-    assert stray(tmp_path) == []
-    tally["clean"] += 1
+    case = obs.finish("concurrency", ["two exclusive Transaction commits"], 0, "")
+    if sorted(r[0] for r in results) != ["lost", "ok"]:
+        case.problems["exit_code"] = f"not one winner and one loser: {results}"
+    else:
+        winner = next(r[1] for r in results if r[0] == "ok")
+        loser = next(r[1] for r in results if r[0] == "lost")
+        if target.read_text() != winner or "created meanwhile" not in loser:
+            case.problems["message"] = f"{target.read_text()!r}, {loser!r}"
+    record(case)
 
 
 def test_two_concurrent_simulations(tmp_path):
+    won = Observer(tmp_path, outs=["new.h5"])
+    lost = Observer(tmp_path, keep=[tmp_path / "new.h5"])  # what the winner wrote
     procs = [subprocess.Popen(FCLS + ["simulate", "--duration", "2", "--seed", str(i), "-o",
                                       "new.h5"], cwd=tmp_path, stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True) for i in (1, 2)]
     out = [p.communicate(timeout=300) for p in procs]
     codes = sorted(p.returncode for p in procs)
-    tally = TALLY.setdefault("concurrency", {"cases": 0, "clean": 0, "errors": 0, "ok": 0})
-    tally["cases"] += 1
     assert codes == [0, 2], (codes, out)
-    loser = next(o[1] for p, o in zip(procs, out, strict=True) if p.returncode)
-    assert loser.count("\n") == 1 and "Traceback" not in loser
-    assert read_log(tmp_path / "new.h5").n == 2000 and stray(tmp_path) == []
-    tally["clean"] += 1
+    for p, (o, e) in zip(procs, out, strict=True):
+        obs = lost if p.returncode else won
+        record(obs.finish("concurrency", p.args[3:], p.returncode, e, o,
+                          (2,) if p.returncode else (0,)))
+    assert read_log(tmp_path / "new.h5").n == 2000
 
 
 def _dead_pid():
@@ -408,7 +404,7 @@ def test_stale_temporary_files_removed(work):
     alive.write_bytes(b"y")
     try:
         r = run_case("stale_temp", work, ["simulate", "--duration", "1", "-o", "n.h5"], (),
-                     (), (0,), keep=[alive])
+                     ("n.h5",), (0,), keep=[alive])
         assert not stale.exists() and alive.exists()
         assert f"removed the stale temporary file {stale.name}" in r.stderr
     finally:
@@ -428,15 +424,11 @@ def test_sigkill_leaves_a_temp_that_the_next_run_removes(tmp_path):
     left = stray(tmp_path)
     if not left:
         pytest.skip("the run finished writing before SIGKILL")
-    tally = TALLY.setdefault("sigkill_stale_temp", {"cases": 0, "clean": 0, "errors": 0,
-                                                    "ok": 0})
-    tally["cases"] += 1
     assert not (tmp_path / "big.h5").exists()
-    r = subprocess.run(FCLS + ["simulate", "--duration", "1", "-o", "small.h5"], cwd=tmp_path,
-                       capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0 and "removed the stale temporary file" in r.stderr, r.stderr
+    _, err = run_process("sigkill_stale_temp", tmp_path, ["simulate", "--duration", "1", "-o",
+                                                          "small.h5"], (), ["small.h5"], (0,))
+    assert "removed the stale temporary file" in err, err
     assert stray(tmp_path) == [] and not (tmp_path / "big.h5").exists()
-    tally["clean"] += 1
 
 
 # -- values: options, --set, TOML -----------------------------------------------------------
@@ -625,18 +617,6 @@ def test_import_inputs(work):
                                     "-o", "d.h5"], ["dup.csv"], ["d.h5"], (1,))
 
 
-def test_hostile_tally(tmp_path):
-    """Write the per-class counts (run last in this module)."""
-    summary = Path(os.environ.get("FCLS_RELIABILITY_JSON", tmp_path / "reliability.json"))
-    data = json.loads(summary.read_text()) if summary.exists() else {}
-    total = {"cases": sum(v["cases"] for v in TALLY.values()),
-             "clean": sum(v["clean"] for v in TALLY.values())}
-    data["hostile"] = {"classes": TALLY, **total}
-    summary.parent.mkdir(parents=True, exist_ok=True)
-    summary.write_text(json.dumps(data, indent=1, sort_keys=True))
-    assert total["cases"] == total["clean"] and total["cases"] >= 100, total
-
-
 def test_an_input_named_like_a_stale_temporary_file_is_not_removed(tmp_path):
     """The stale-temporary cleanup never removes what the command reads (held-out case:
     `report .a.h5.999999.tmp -o rep.html` once deleted its own input)."""
@@ -664,3 +644,328 @@ def test_text_with_undecodable_bytes_is_written_not_an_internal_error(tmp_path):
     target = tmp_path / "r.html"
     outputs.write_files({target: "preset: fcls\udc992001"}, force=False)
     assert target.read_bytes() == b"preset: fcls?2001"
+
+
+# -- issue #13's open cases (hostile trial II) ----------------------------------------------
+
+def test_figures_never_replace_an_input(work):
+    """A figure's name that is an input, or a symlink to one, with --force: refused before
+    work (the trial's c08/c09: the input log was replaced by a PNG, exit 0)."""
+    (work / "figs").mkdir()
+    (work / "figs" / "scenario1-error.png").write_bytes((work / "a.h5").read_bytes())
+    run_case("figures", work, ["report", "figs/scenario1-error.png", "-o", "r.html",
+                               "--figures", "figs", "--force"],
+             ["figs/scenario1-error.png"], ["r.html", "figs"], (2,), "also an input")
+    (work / "figs2").mkdir()
+    os.symlink("../a.h5", work / "figs2" / "scenario1-bump.png")
+    run_case("figures", work, ["report", "a.h5", "-o", "r.html", "--figures", "figs2",
+                               "--force"], ["a.h5"], ["r.html", "figs2"], (2,),
+             "also an input")
+    assert os.path.islink(work / "figs2" / "scenario1-bump.png")
+
+
+def test_outputs_checked_before_any_is_committed(work):
+    """-o written before a figure failed its check (the trial's c10/c11): now every output
+    is checked first, and the -o report (replaced with --force) keeps its old bytes."""
+    (work / "r.html").write_text("old report\n")
+    (work / "figs").mkdir()
+    os.mknod(work / "figs" / "scenario1-error.png", 0o600 | stat.S_IFIFO)
+    run_case("figures", work, ["report", "a.h5", "-o", "r.html", "--figures", "figs",
+                               "--force"], ["a.h5"], ["r.html", "figs"], (2,), "named pipe")
+    assert (work / "r.html").read_text() == "old report\n"
+    # -o named like a figure of --figures: the figure would have replaced the report
+    (work / "figs2").mkdir()
+    fig = "figs2/scenario1-error.png"
+    for extra in (["-o", fig], ["-o", "r2.html", "--json", fig],
+                  ["-o", "r2.html", "--csv", fig]):
+        run_case("figures", work, ["report", "a.h5", "--figures", "figs2", *extra], ["a.h5"],
+                 [], (2,), "named like a figure")
+
+
+def test_commit_puts_back_what_it_replaced(tmp_path, monkeypatch):
+    """The second of three renames fails (an I/O error): the first output, replaced, has
+    its old bytes back; the third is untouched; no temporary or backup file is left."""
+    for name in ("a.txt", "b.txt", "c.txt"):
+        (tmp_path / name).write_text(f"old {name}")
+    real = outputs._commit_one
+    calls = []
+
+    def failing(tmp, path, exclusive):
+        calls.append(path)
+        if len(calls) == 2:
+            raise OSError(errno.EIO, os.strerror(errno.EIO))
+        return real(tmp, path, exclusive)
+
+    monkeypatch.setattr(outputs, "_commit_one", failing)
+    obs = Observer(tmp_path)
+    with pytest.raises(outputs.OutputError, match="b.txt: cannot write"):
+        outputs.write_files({tmp_path / n: f"new {n}" for n in ("a.txt", "b.txt", "c.txt")},
+                            force=True)
+    record(obs.finish("commit_rollback", ["write_files a b c --force, b fails"], 1,
+                      "fcls: error: b.txt\n"))
+    assert {p.name: p.read_text() for p in tmp_path.iterdir()} == {
+        n: f"old {n}" for n in ("a.txt", "b.txt", "c.txt")}
+
+
+def test_commit_refuses_an_input_named_only_after_the_work(tmp_path):
+    """An output staged under an input's name (a figure named once drawn) is refused at
+    commit, before anything is put in place."""
+    src = tmp_path / "in.h5"
+    src.write_bytes(b"input")
+    other = tmp_path / "out.txt"
+    obs = Observer(tmp_path, inputs=["in.h5"])
+    with outputs.session(force=True):
+        outputs.plan([other], [src], force=True)
+        with pytest.raises(FclsError, match="also an input"), outputs.Transaction() as tx:
+            tx.stage_bytes(other, "new")
+            tx.stage_bytes(tmp_path / "." / "in.h5", "replaced")
+            tx.commit()
+    record(obs.finish("commit_checks", ["stage an input's name"], 2,
+                      "fcls: error: in.h5: is also an input\n"))
+
+
+EXTREME_VALUES = ["reference.omega=1e308", "reference.omega=1e300", "reference.amplitude=1e308",
+                  "controller.K=1e308", "controller.K=1e300", "controller.tau_I=1e-308",
+                  "plant.J=1e-308", "plant.Km=1e300", "plant.sigma0=1e300",
+                  "disturbances.load_torque=1e308", "reference.omega=1e-300"]
+
+
+@pytest.mark.parametrize("value", EXTREME_VALUES)
+def test_every_log_written_passes_info(work, value):
+    """Finite but extreme values (the trial's c38, c125: logs that `fcls info` rejected):
+    refused, or a run that stops before its first non-finite sample; whatever is written
+    is a log `fcls info` reads (exit 0)."""
+    r = run_case("extreme_values", work, ["simulate", "--duration", "2", "--set", value, "-o",
+                                          "s.h5"], (), ["s.h5"])
+    if r.exit_code == 0:
+        run_case("extreme_values", work, ["info", "s.h5"], ["s.h5"], (), (0,))
+
+
+def test_a_streamed_run_stops_before_a_non_finite_sample(work):
+    run_case("extreme_values", work, ["simulate", "--duration", "2500", "--set",
+                                      "controller.K=1e308", "-o", "s.h5"], (), ["s.h5"], (0,))
+    log = read_log(work / "s.h5")
+    assert log.n == 2 and "u_fb not finite" in log.events[0]["reason"]
+
+
+def test_cache_directory_falls_back_when_unwritable(tmp_path):
+    """An unwritable cache directory (under a file: unwritable even for root) is replaced by
+    a private one in the temporary directory, with a note; never numba's "no locator"."""
+    import fcls_cli
+
+    (tmp_path / "file").write_text("")
+    before = fcls_cli.CACHE_NOTE
+    try:
+        got = fcls_cli.choose_cache_dir(str(tmp_path / "file" / "numba-x"))
+        assert got != str(tmp_path / "file" / "numba-x") and os.path.isdir(got)
+        assert os.access(got, os.W_OK) and not os.stat(got).st_mode & 0o022
+        assert "not writable" in fcls_cli.CACHE_NOTE
+        fcls_cli.CACHE_NOTE = None
+        ok = tmp_path / "ok"
+        assert fcls_cli.choose_cache_dir(str(ok)) == str(ok) and fcls_cli.CACHE_NOTE is None
+    finally:
+        fcls_cli.CACHE_NOTE = before
+
+
+def _unprivileged():
+    """A command prefix that takes away root's permission overrides (so a mode 000 file
+    or an unwritable directory holds for it too), or [] for a non-root user."""
+    if not ROOT:
+        return []
+    if subprocess.run(["setpriv", "--bounding-set=-dac_override", "--inh-caps=-all", "true"],
+                      capture_output=True).returncode:
+        pytest.skip("root, and setpriv cannot drop CAP_DAC_OVERRIDE here")
+    return ["setpriv", "--bounding-set=-dac_override,-dac_read_search,-fowner",
+            "--inh-caps=-all"]
+
+
+@pytest.mark.slow
+def test_unwritable_home_and_source_still_compile(tmp_path):
+    """The trial's c26-c29: a user who can write neither $HOME nor the installed package
+    (numba's two cache locations) got "cannot cache function ...: no locator available"
+    from every simulate. Here the package is a read-only copy owned by another user, HOME
+    unwritable: the run succeeds, silently (a cold compile: about 10 s, hence slow)."""
+    prefix = _unprivileged()
+    pkg = tmp_path / "pkg"
+    shutil.copytree(Path(__file__).resolve().parents[1] / "fcls_cli", pkg / "fcls_cli",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    (tmp_path / "home").mkdir()
+    (tmp_path / "work").mkdir()
+    for p in [pkg, *pkg.rglob("*"), tmp_path / "home"]:
+        os.chown(p, 65534, 65534) if ROOT else None
+    for p in [*pkg.rglob("*"), pkg]:
+        p.chmod(p.stat().st_mode & ~0o222)
+    (tmp_path / "home").chmod(0o555)
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("XDG_CACHE_HOME", "FCLS_NUMBA_CACHE_DIR", "NUMBA_CACHE_DIR")}
+    env.update(HOME=str(tmp_path / "home"), PYTHONPATH=str(pkg),
+               TMPDIR=str(tmp_path / "work"))
+    obs = Observer(tmp_path / "work", outs=["s.h5"], keep=[tmp_path / "work" / "fcls-0"])
+    r = subprocess.run(prefix + [sys.executable, "-m", "fcls_cli", "simulate", "--duration",
+                                 "0.5", "-o", "s.h5"], cwd=tmp_path / "work", env=env,
+                       capture_output=True, text=True, timeout=600)
+    case = obs.finish("unwritable_cache", ["simulate (read-only HOME and package)"],
+                      r.returncode, r.stderr, r.stdout, (0,))
+    if r.stderr:
+        case.problems["stderr_lines"] = r.stderr[:300]
+    for p in (tmp_path / "work").iterdir():  # the private cache directory, not an output
+        if p.name.startswith("fcls-"):
+            shutil.rmtree(p)
+    record(case)
+    for p in [pkg, *pkg.rglob("*")]:
+        p.chmod(p.stat().st_mode | 0o200)
+
+
+def test_stdout_closed(work):
+    """`fcls simulate ... >&-` (the trial's c85: an internal error, and the log written):
+    refused before any work, exit 1, one line on stderr, nothing written."""
+    for argv in (["simulate", "--duration", "1", "-o", "s.h5"], ["info", "a.h5"]):
+        run_process("stdout_closed", work, argv, ["a.h5"], ["s.h5"], (1,),
+                    "standard output is closed", stdout=None,
+                    preexec_fn=lambda: os.close(1))
+
+
+def test_sweep_on_a_full_disk_names_the_journal(tmp_path, monkeypatch):
+    """The journal's write failing (the trial's c82 blamed "standard output"): the message
+    names the journal, and the study directory this run made is removed."""
+    from concurrent.futures import Future
+
+    from fcls_cli.sweep import store
+    from fcls_cli.sweep.run import run_sweep
+    from fcls_cli.sweep.spec import load_spec
+
+    class InProcess:
+        """Points run at once in this process (no pool to start)."""
+
+        workers, kind, lost_errors, point_errors = 1, "inline", (), ()
+
+        def submit(self, fn, arg):
+            f = Future()
+            f.set_result(fn(arg))
+            return f
+
+        def describe(self):
+            return "in-process"
+
+        def close(self, wait=True):
+            pass
+
+        def restart(self):
+            pass
+
+    spec_file = tmp_path / "s.toml"
+    spec_file.write_text('compensators = ["coulomb"]\n[base]\nduration = 1.0\n[grid]\n'
+                         '"compensator.tanh_gain" = [10.0]\n')
+    real = os.write
+
+    def full(fd, data):
+        if os.readlink(f"/proc/self/fd/{fd}").endswith(store.JOURNAL):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real(fd, data)
+
+    monkeypatch.setattr(store.os, "write", full)
+    obs = Observer(tmp_path, inputs=["s.toml"])
+    with pytest.raises(outputs.OutputError) as err:
+        run_sweep(load_spec(spec_file), tmp_path / "st", quiet=True, spec_path=spec_file,
+                  executor=InProcess())
+    message = f"fcls: error: {err.value}\n"
+    record(obs.finish("sweep_full_disk", ["sweep (journal write fails)"], 1, message,
+                      expect="st/journal.jsonl: cannot write (No space left on device)"))
+
+
+def test_sweep_on_a_real_full_disk(work, small_tmpfs):
+    (work / "s.toml").write_text('compensators = ["coulomb"]\n[base]\nduration = 1.0\n'
+                                 '[grid]\n"compensator.tanh_gain" = [10.0]\n')
+    (small_tmpfs / "filler").write_bytes(b"x" * (64 << 10))
+    run_case("sweep_full_disk", work, ["sweep", "s.toml", "-o", small_tmpfs / "st",
+                                       "--workers", "1"], ["s.toml"], (), (1,),
+             "No space left on device")
+    assert sorted(p.name for p in small_tmpfs.iterdir()) == ["filler"]
+
+
+@pytest.mark.parametrize("option", ["--config", "--params"])
+def test_special_and_huge_toml_files(work, option):
+    """`--config /dev/zero` read without end, a FIFO hung (the trial's c124): refused
+    (a TOML file counts as an option: exit 2), as is a TOML file over 16 MB."""
+    os.mkfifo(work / "fifo")
+    (work / "huge.toml").write_bytes(b"# " + b"x" * (17 << 20) + b"\n")
+    for path, expect in (("/dev/zero", "character device"), ("fifo", "named pipe"),
+                         ("huge.toml", "larger than 16 MB"), (".", "directory")):
+        run_process("special_input", work, ["simulate", "--duration", "1", option, path,
+                                            "-o", "s.h5"], (), ["s.h5"], (2,), expect)
+
+
+def test_special_input_files(work):
+    """Logs, exports and mappings that are devices or FIFOs: the right reason, at once
+    (the trial's c10: `import /dev/zero` said "no such file")."""
+    os.mkfifo(work / "fifo")
+    for argv, code, expect in (
+            (["import", "/dev/zero", "--columns", "t,x_m,v_m,u", "-o", "i.h5"], 1,
+             "/dev/zero: is a character device, not a regular file"),
+            (["import", "fifo", "--columns", "t,x_m,v_m,u", "-o", "i.h5"], 1, "named pipe"),
+            (["import", "a.csv", "--mapping", "fifo", "-o", "i.h5"], 2, "named pipe"),
+            (["info", "/dev/zero"], 1, "character device"),
+            (["info", "fifo"], 1, "named pipe"),
+            (["report", "fifo", "-o", "r.html"], 1, "named pipe"),
+            (["sweep", "fifo", "-o", "st"], 2, "named pipe"),
+            (["compensate", "a.h5", "--weights", "fifo", "-o", "rep"], 1, "named pipe")):
+        run_process("special_input", work, argv, ["a.h5", "a.csv"], ["i.h5", "r.html", "st",
+                                                                      "rep"], (code,), expect)
+
+
+@pytest.mark.parametrize("name", ["nothere\nfcls: error: fake.h5", "g\nb.h5", "e\x1b[2Jx.h5",
+                                  "cr\rx.h5", "ls\u2028x.h5"])
+def test_control_characters_in_names_stay_escaped(work, name):
+    """A newline (or an escape, a carriage return, a line separator) in a file name was
+    echoed raw: a multi-line error that could forge another (the trial's c66, c68, c69).
+    Every error stays one line, the name quoted with the character escaped."""
+    r = run_case("control_characters", work, ["info", name], (), (), (1,), "no such file")
+    assert "\\" in r.stderr and name not in r.stderr
+    (work / name).write_bytes(b"garbage")
+    r = run_case("control_characters", work, ["info", name], [name], (), (1,),
+                 "not an HDF5 file")
+    run_case("control_characters", work, ["simulate", "--duration", "1", "-o",
+                                          f"no{name}dir/a.h5"], (), (), (2,), "does not exist")
+    run_case("control_characters", work, ["report", name, "-o", "r.html"], [name],
+             ["r.html"], (1,))
+
+
+def test_unreadable_inputs_exit_1(work):
+    """A file that cannot be read is bad data (exit 1, the reader's one line), not click's
+    usage error (exit 2; the trial's c27b); a TOML file counts as an option (exit 2).
+    As root, run with the permission overrides dropped (setpriv)."""
+    prefix = _unprivileged()
+    for name in ("secret.h5", "secret.csv", "secret.toml"):
+        (work / name).write_bytes((work / ("a.h5" if name.endswith("h5") else "a.csv"))
+                                  .read_bytes() if not name.endswith("toml") else b"")
+        (work / name).chmod(0)
+    cases = [(["info", "secret.h5"], 1), (["report", "secret.h5", "-o", "r.html"], 1),
+             (["compensate", "secret.h5", "-o", "rep"], 1),
+             (["identify", "secret.h5", "-o", "p.toml"], 1),
+             (["import", "secret.csv", "--columns", "t,x_m,v_m,u", "-o", "i.h5"], 1),
+             (["simulate", "--reference", "log", "--set", "reference.file=secret.h5", "-o",
+               "s.h5"], 1),
+             (["simulate", "--config", "secret.toml", "-o", "s.h5"], 2)]
+    for argv, code in cases:
+        obs = Observer(work, outs=[])
+        r = subprocess.run(prefix + FCLS + argv, cwd=work, capture_output=True, text=True,
+                           timeout=300)
+        record(obs.finish("unreadable_input", argv, r.returncode, r.stderr, r.stdout, (code,),
+                          "cannot read (Permission denied)"))
+
+
+def test_hostile_tally(tmp_path):
+    """The counts, from every case's recorded observation (run last in this module):
+    written to ``FCLS_RELIABILITY_JSON`` (key ``hostile``, with each case), and every
+    case clean (an unclean one fails its own test and shows here in ``unclean`` and in
+    the counter of its problem)."""
+    summary = Path(os.environ.get("FCLS_RELIABILITY_JSON", tmp_path / "reliability.json"))
+    data = json.loads(summary.read_text()) if summary.exists() else {}
+    counts = tally(CASES)
+    data["hostile"] = {**counts, "cases_observed": [c.record() for c in CASES]}
+    summary.parent.mkdir(parents=True, exist_ok=True)
+    summary.write_text(json.dumps(data, indent=1, sort_keys=True))
+    print(json.dumps({k: v for k, v in counts.items() if k != "classes"}, sort_keys=True))
+    assert counts["cases"] >= 100, counts
+    assert counts["unclean"] == 0 and counts["clean"] == counts["cases"], [
+        c.record() for c in CASES if not c.clean]
