@@ -84,6 +84,7 @@ class Case:
     inputs_changed: list = field(default_factory=list)
     temps: list = field(default_factory=list)
     problems: dict = field(default_factory=dict)
+    detail: dict = field(default_factory=dict)  # what the case was (a fuzz case's damage)
 
     @property
     def clean(self):

@@ -3,13 +3,16 @@
 Each case is a valid small log damaged one way (not HDF5, empty, truncated, missing
 items, wrong dtypes and shapes, mismatched lengths, NaN/inf, bad time, unknown
 version or units, absurd attributes, very long and non-ASCII titles). Every command
-must end either cleanly (exit 0) or with one line naming the file and exit 1: no
-traceback, no internal error, no hang, and the input unchanged.
+must end either cleanly (exit 0, only its own outputs written, every ``.h5`` of them a
+log the reader accepts) or with one line on stderr naming the file and exit 1 (damage
+no reader may accept, ``MUST_FAIL``: exit 1 only): no traceback, no internal error, no
+hang, nothing written on error, and the input's SHA-256 unchanged. What each case did
+is observed and recorded (:mod:`tests.observe`); the tallies are counted from those
+records, so an unclean case shows in them.
 
 ``FCLS_FUZZ_EXAMPLES`` sets the cases per subcommand (the slow run: 1,000).
 """
 
-import hashlib
 import json
 import os
 from pathlib import Path
@@ -24,10 +27,10 @@ from hypothesis import strategies as st
 from fcls_cli.cli import main
 from fcls_cli.loop import simulate
 from tests.conftest import make_config
+from tests.observe import Observer, assert_clean, tally
 
 FAST = 25
 SLOW = int(os.environ.get("FCLS_FUZZ_EXAMPLES", "1000"))
-TALLY = {}
 
 
 def _base(path, reference, duration):
@@ -132,13 +135,20 @@ DAMAGE = st.one_of(
 )
 
 
-def _sha(path):
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+# what each command may write on exit 0 (relative to the case's directory, its cwd)
+OUTS = {"info": [], "compensate": ["rep"], "report": ["r.html"], "identify": ["p.toml"],
+        "simulate": ["s.h5"]}
+# damage no reader may accept: not HDF5, a non-finite sample, a signal of the wrong dtype,
+# shape or length (every signal is validated, loaded or not)
+MUST_FAIL = {"random", "empty", "nonfinite", "dtype", "shape", "length"}
+CASES = []  # every case's observation (tests.observe.Case)
 
 
 def run_case(command, ops, bases, workdir):
+    """One damaged log through ``command`` in ``workdir`` (the cwd: every path relative,
+    so a case's arguments and outputs do not depend on where the suite runs), observed
+    and recorded (:mod:`tests.observe`), then checked."""
     base = bases["exp" if command == "identify" else "sine"]
-    workdir.mkdir(parents=True, exist_ok=True)
     for p in workdir.iterdir():
         if p.is_dir():
             for q in p.iterdir():
@@ -146,39 +156,50 @@ def run_case(command, ops, bases, workdir):
             p.rmdir()
         else:
             p.unlink()
-    log = workdir / "damaged.h5"
-    damage(ops, base, log)
-    before = _sha(log)
+    damage(ops, base, workdir / "damaged.h5")
     args = {
-        "info": ["info", str(log)],
-        "compensate": ["compensate", str(log), "-o", str(workdir / "rep"), "--compensator",
-                       "coulomb", "--train-periods", "0"],
-        "report": ["report", str(log), "-o", str(workdir / "r.html")],
-        "identify": ["identify", str(log), "-o", str(workdir / "p.toml")],
-        "simulate": ["simulate", "--reference", "log", "--set", f"reference.file={log}",
-                     "--duration", "2", "-o", str(workdir / "s.h5")],
+        "info": ["info", "damaged.h5"],
+        "compensate": ["compensate", "damaged.h5", "-o", "rep", "--compensator", "coulomb",
+                       "--train-periods", "0"],
+        "report": ["report", "damaged.h5", "-o", "r.html"],
+        "identify": ["identify", "damaged.h5", "-o", "p.toml"],
+        "simulate": ["simulate", "--reference", "log", "--set", "reference.file=damaged.h5",
+                     "--duration", "2", "-o", "s.h5"],
     }[command]
+    obs = Observer(workdir, inputs=["damaged.h5"], outs=OUTS[command])
     result = CliRunner().invoke(main, args)
-    out = result.output
-    assert _sha(log) == before, "the input was modified"
-    assert "Traceback" not in out and "internal error" not in out, out
-    assert result.exit_code in (0, 1), (result.exit_code, out)
-    if result.exit_code == 1:
-        assert out.count("\n") == 1 and str(log) in out, out
-        leftovers = [p.name for p in workdir.rglob("*") if p.is_file() and p != log]
-        assert leftovers == [], leftovers  # nothing written on error
-    tally = TALLY.setdefault(command, {"cases": 0, "clean": 0, "errors": 0, "ok": 0,
-                                       "inputs_changed": 0})
-    tally["cases"] += 1
-    tally["clean"] += 1
-    tally["errors" if result.exit_code else "ok"] += 1
+    codes = (1,) if ops["kind"] in MUST_FAIL else (0, 1)
+    case = obs.finish(command, args, result.exit_code, result.stderr, result.output, codes,
+                      expect="damaged.h5" if result.exit_code else None)
+    case.detail = {"damage": ops["kind"], "sha256": obs.input_sha[workdir / "damaged.h5"]}
+    CASES.append(case)
+    assert_clean(case)
+
+
+def fuzz_tally(command):
+    """The counts of ``command``'s recorded cases, and per damage kind."""
+    cases = [c for c in CASES if c.kind == command]
+    counts = tally(cases)["classes"].get(command, tally([]))
+    counts.pop("classes", None)
+    by = {}
+    for c in cases:
+        d = by.setdefault(c.detail["damage"], {"cases": 0, "exit_ok": 0, "exit_data": 0,
+                                               "unclean": 0})
+        d["cases"] += 1
+        d["exit_ok"] += c.exit_code == 0
+        d["exit_data"] += c.exit_code == 1
+        d["unclean"] += not c.clean
+    counts["by_damage"] = dict(sorted(by.items()))
+    return counts
 
 
 COMMANDS = ["info", "simulate", "compensate", "report", "identify"]
 
 
 def fuzz(command, examples, bases, workdir):
-    """Run ``examples`` seeded damage cases through ``command``."""
+    """Run ``examples`` seeded damage cases through ``command``; return its tally."""
+    CASES[:] = [c for c in CASES if c.kind != command]
+
     @settings(max_examples=examples, deadline=None, database=None, derandomize=True,
               suppress_health_check=list(HealthCheck))
     @given(DAMAGE)
@@ -186,20 +207,43 @@ def fuzz(command, examples, bases, workdir):
         run_case(command, ops, bases, workdir)
 
     check()
+    return fuzz_tally(command)
+
+
+@pytest.fixture
+def workdir(tmp_path, monkeypatch):
+    d = tmp_path / "w"
+    d.mkdir()
+    monkeypatch.chdir(d)
+    return d
 
 
 @pytest.mark.parametrize("command", COMMANDS)
-def test_damaged_logs_fast(command, bases, tmp_path):
-    fuzz(command, FAST, bases, tmp_path / "w")
+def test_damaged_logs_fast(command, bases, workdir):
+    counts = fuzz(command, FAST, bases, workdir)
+    assert counts["cases"] >= FAST and counts["unclean"] == 0, counts
+    assert counts["clean"] == counts["cases"] == counts["exit_ok"] + counts["exit_data"]
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("command", COMMANDS)
-def test_damaged_logs_slow(command, bases, tmp_path):
-    TALLY.pop(command, None)
-    fuzz(command, SLOW, bases, tmp_path / "w")
+def test_damaged_logs_slow(command, bases, workdir, tmp_path):
+    counts = fuzz(command, SLOW, bases, workdir)
     summary = Path(os.environ.get("FCLS_RELIABILITY_JSON", tmp_path / "reliability.json"))
     data = json.loads(summary.read_text()) if summary.exists() else {}
-    data[command] = TALLY[command]
+    data[command] = {**counts, "cases_observed": [c.record() for c in CASES
+                                                  if c.kind == command]}
+    summary.parent.mkdir(parents=True, exist_ok=True)
     summary.write_text(json.dumps(data, indent=1, sort_keys=True))
-    assert TALLY[command]["cases"] >= min(SLOW, 1000)
+    assert counts["cases"] >= min(SLOW, 1000) and counts["unclean"] == 0, counts
+    assert counts["clean"] == counts["cases"]
+
+
+def test_bases_do_not_depend_on_the_directory(tmp_path, bases):
+    """The damaged cases are byte-identical from run to run: the base logs are seeded,
+    timestamped with a fixed date and hold no path (written again elsewhere: the same
+    bytes)."""
+    other = tmp_path / "elsewhere" / "deeper"
+    other.mkdir(parents=True)
+    assert _base(other / "x.h5", "sine", 4.0) == bases["sine"]
+    assert _base(other / "y.h5", "exp_torque", 1.0) == bases["exp"]
