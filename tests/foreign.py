@@ -1212,3 +1212,62 @@ def stick_slip_events(v, low, high):
         elif a > high and armed:
             n, armed = n + 1, False
     return n
+
+
+# ------------------------------------------------ session-6 development sets (issue #11)
+# Three rig-like sets written for a held-out trial of identify (other plants, profiles and
+# sensors than RIG_LIKE and SERVO; 2-3 % run-to-run friction variation; 5 runs of each
+# experiment; sensors stated). The vs method of step 3 was then developed on them (the
+# per-slip friction level, the sub-step rule, Fs(vs) from every run's ramps), so they are
+# development data now, not held-out: ``python -m tests.foreign_accuracy DEV_A --seed 11``.
+def _dev_truth(J, Km, fcp, fcn, fsp, fsn, vs, s0, s2):
+    return Truth(J=J, Km=Km, Fc_pos=fcp, Fc_neg=fcn, Fs_pos=fsp, Fs_neg=fsn, vs=vs,
+                 sigma0=s0, sigma1=critical_sigma1(J, s0, s2), sigma2=s2)
+
+
+DEV_A = Rig(  # seed 11: Fc, Fs larger for v > 0; a soft position loop on a triangle
+    truth=_dev_truth(1.4e-5, 0.15, 3.0e-3, 2.6e-3, 4.2e-3, 3.5e-3, 0.03, 60.0, 7e-5),
+    sensors=Sensors(encoder_resolution=2.0e-5, velocity_source="tacho",
+                    tacho_gain_error=-0.015, tacho_offset=-0.02, tacho_noise=0.03),
+    raw=RawFormat(), runs_per_experiment=5, experiments=EXPERIMENTS, variation=0.03,
+    overrides={"gross_sliding": {"levels": (1.0, 3.0, 8.0, 15.0), "accel": 80.0, "hold": 0.3},
+               "breakaway": {"peaks": (1.2, 1.2, 1.5, 1.5, 1.8, 1.8, 2.2, 2.2),
+                             "slopes": (1.5, 1.5, 3.0, 3.0, 6.0, 6.0, 8.0, 8.0), "band": 20,
+                             "wait": 0.5},
+               "low_velocity": {"shape": "triangle", "amplitude": 0.05, "period": 6.0,
+                                "cycles": 2},
+               "presliding": {"level": 0.8, "freq": 0.7, "duration": 5.0}},
+)
+
+DEV_D = Rig(  # seed 5: a stiff, light stick; tacho quantised, delayed; odd raw units
+    truth=_dev_truth(6e-6, 0.22, 1.8e-3, 2.0e-3, 2.5e-3, 2.6e-3, 0.008, 500.0, 5e-5),
+    sensors=Sensors(encoder_resolution=5e-6, velocity_source="tacho", tacho_gain_error=0.02,
+                    tacho_offset=0.005, tacho_noise=0.01, tacho_quantisation=0.02,
+                    velocity_delay=3),
+    raw=RawFormat(time_column="tick", time_gain=1e-4, enc_column="quad", vel_column="tach_mV",
+                  tacho_volts_gain=2.5e-3, tacho_volts_offset=12.0, u_column="iq_raw",
+                  u_gain=2.0 / 4096, u_offset=2048.0, vref_column="w_ref",
+                  xref_column="th_ref", ref_gain=1.0, delimiter="\t"),
+    runs_per_experiment=5, experiments=EXPERIMENTS, variation=0.02,
+    overrides={"gross_sliding": {"levels": (0.8, 2.5, 6.0, 12.0, 25.0), "accel": 120.0,
+                                 "hold": 0.2},
+               "breakaway": {"peaks": (1.25, 1.25, 1.5, 1.5, 2.0, 2.0),
+                             "slopes": (1.0, 1.0, 4.0, 4.0, 12.0, 12.0), "band": 6,
+                             "wait": 0.4},
+               "low_velocity": {"shape": "sine", "amplitude": 0.15, "period": 10.0,
+                                "cycles": 1},
+               "presliding": {"level": 0.5, "freq": 0.4, "duration": 7.5}},
+)
+
+DEV_E = Rig(  # seed 23: a fine encoder (sigma0 resolvable), a smaller vs, a sine
+    truth=_dev_truth(1.1e-5, 0.2, 2.0e-3, 2.3e-3, 2.8e-3, 3.1e-3, 0.012, 150.0, 1.3e-4),
+    sensors=Sensors(encoder_resolution=2.5e-6, velocity_source="tacho", tacho_gain_error=0.02,
+                    tacho_offset=0.015, tacho_noise=0.04),
+    raw=RawFormat(), runs_per_experiment=5, experiments=EXPERIMENTS, variation=0.02,
+    overrides={"gross_sliding": {"levels": (0.7, 2.0, 5.0, 12.0, 25.0), "accel": 70.0,
+                                 "hold": 0.25},
+               "breakaway": {"peaks": (1.3, 1.3, 1.7, 1.7, 2.1, 2.1),
+                             "slopes": (2.5, 2.5, 4.0, 4.0, 7.0, 7.0), "band": 40, "wait": 0.5},
+               "low_velocity": {"shape": "sine", "amplitude": 0.08, "period": 7.0, "cycles": 2},
+               "presliding": {"level": 0.75, "freq": 0.8, "duration": 6.0}},
+)

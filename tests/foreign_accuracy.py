@@ -5,6 +5,7 @@ Usage (from the repository root)::
     .venv/bin/python -m tests.foreign_accuracy RIG_LIKE            # sensors stated
     .venv/bin/python -m tests.foreign_accuracy RIG_LIKE --unstated # sensors inferred
     .venv/bin/python -m tests.foreign_accuracy SERVO --seed 0
+    .venv/bin/python -m tests.foreign_accuracy DEV_A --seed 11   # also DEV_D 5, DEV_E 23
 
 Prints each parameter's error against the set's truth, its standard error, what was
 not identified and the identify time. The README's foreign-log numbers come from here.
@@ -50,7 +51,7 @@ def run(rig_name, stated=True, seed=0, directory=None):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("rig", choices=["RIG_LIKE", "SERVO"])
+    ap.add_argument("rig", choices=["RIG_LIKE", "SERVO", "DEV_A", "DEV_D", "DEV_E"])
     ap.add_argument("--unstated", action="store_true", help="no [sensors] in the mappings")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)

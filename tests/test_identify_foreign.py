@@ -190,8 +190,9 @@ def test_rig_like_stated_sensors(tmp_path):
     """Rig-like sensors stated in the mapping; 3 runs of each experiment, one log each.
 
     Measured (seed 0): J +0.1 %, Fc_pos +2.1 %, Fc_neg +2.1 %, sigma2 +0.1 %,
-    sigma0 -4.1 %, vs -7.7 % (open-loop slips with the logged torque, timed), Fs_pos
-    +1.5 %, Fs_neg +1.7 % (matched to the ramps' breakaway moments at that vs).
+    sigma0 -4.1 %, vs +7.4 % (open-loop slips with the logged torque, each started on
+    time by its run's friction level, timed), Fs_pos +0.4 %, Fs_neg +0.5 % (matched to
+    each ramp run's first breakaway moment at that vs, the median over the runs).
     The issue's bounds: J, Fc, sigma2, Fs per direction 5 %, vs 25 %, sigma0 20 %.
     """
     t = F.RIG_LIKE.truth
@@ -211,7 +212,7 @@ def test_rig_like_stated_sensors(tmp_path):
 @pytest.mark.slow
 def test_rig_like_unstated_sensors(tmp_path):
     """No [sensors] in the mapping: inferred and printed. Measured (seed 0): J +0.2 %,
-    Fs_pos +1.1 %, Fs_neg +1.4 %, vs -0.8 %."""
+    Fs_pos +0.4 %, Fs_neg +0.5 %, vs +6.8 %."""
     t = F.RIG_LIKE.truth
     doc, out = _identify(tmp_path, _import_set(tmp_path, F.RIG_LIKE, stated=False))
     assert abs(_err(doc, "J", t.J)) < 0.10

@@ -34,13 +34,38 @@ KEEP_FRACTION = 0.8  # the error is the mean over the best-fitting slips
 MIN_SLIPS = 3
 MAX_SLIPS = 120  # slips simulated at most (every k-th of them: spread over all the runs)
 FIT_WINDOW_S = 0.5
+MIN_SUBSTEPS, MAX_SUBSTEPS, PRESLIDE_STEP = 20, 400, 0.1  # rad of the presliding mode per
+# sub-step at most (:func:`resolving_substeps`)
+LEVELS = ("Fc", "Fc_pos", "Fc_neg", "Fs", "Fs_pos", "Fs_neg")  # scaled together per slip
+ALIGN_RANGE = (0.8, 1.25)  # a slip's friction scale (its run's level) is looked for here
+ALIGN_STEP, ALIGN_XTOL = 0.02, 2e-4  # warm-start bracket, brentq's tolerance
+ALIGN_TRAVEL, ALIGN_SECANT = 2e-4, 8  # onset matched to this share of the travel; steps
 
 
-def _pack(plant):
-    """The compiled parameter vector of ``plant`` (model, integrator, sub-steps defaulted)."""
-    full = {"model": "lugre", "integrator": "exact", "substeps": 20, "vs_pos": None,
-            "vs_neg": None, "sigma2_pos": None, "sigma2_neg": None}
+def resolving_substeps(J, sigma0, dt):
+    """Integrator sub-steps per sample that resolve the plant's presliding mode.
+
+    ``n = max(MIN_SUBSTEPS, ceil(dt sqrt(sigma0 / J) / PRESLIDE_STEP))``, for a rig's
+    logs (a simulation's are re-simulated with its own sub-steps,
+    :func:`.pipeline.simulator_substeps`): a stiff, light stick (sigma0 = 500 N m/rad,
+    J = 6e-6 kg m^2: 9.1 rad of the mode per 1-ms sample) gets 92, the FCLS (3.6 rad per
+    sample) 36. With 20 sub-steps on that stiff stick the slips' course came out wrong
+    enough to put vs 37 % low; with 80 it was at the truth (``test_openloop_slips.py``).
+    """
+    if not (J and sigma0 and J > 0 and sigma0 > 0):
+        return MIN_SUBSTEPS
+    n = math.ceil(dt * math.sqrt(sigma0 / J) / PRESLIDE_STEP)
+    return int(min(max(MIN_SUBSTEPS, n), MAX_SUBSTEPS))
+
+
+def _pack(plant, dt=1e-3):
+    """The compiled parameter vector of ``plant`` (model, integrator, sub-steps defaulted;
+    the sub-steps by :func:`resolving_substeps` unless the plant gives them)."""
+    full = {"model": "lugre", "integrator": "exact", "vs_pos": None, "vs_neg": None,
+            "sigma2_pos": None, "sigma2_neg": None}
     full.update(plant)
+    if not full.get("substeps"):
+        full["substeps"] = resolving_substeps(full.get("J"), full.get("sigma0"), dt)
     return friction.pack(full)
 
 
@@ -149,30 +174,151 @@ class OpenLoopSlips:
         self.windows = [(k0, k1) for _, k0, k1, *_ in self.items]
         self.by_position = True
         self._lp = np.zeros(N_LOAD)
+        self._scale = {}  # slip -> its last aligned friction scale (warm start)
+        self.scales = np.full(len(self.items), math.nan)
+
+    def _travel(self, i, plant, scale, length=None):
+        """Slip ``i``'s simulated travel (in its direction, rad) at ``plant`` with its
+        friction levels times ``scale``, over ``length`` samples (default the whole
+        slip); None if it diverged."""
+        e, k0, k1, d, travel, logged = self.items[i]
+        if length is not None:
+            k1 = min(k1, k0 + length)
+        q = dict(plant)
+        for k in LEVELS:
+            if q.get(k) is not None:
+                q[k] = q[k] * scale
+        s = e.log.signals
+        dt = float(s["t"][1] - s["t"][0])
+        u = np.ascontiguousarray(s["u"][k0:k1], dtype=float)
+        # at rest, the bristles hold the logged torque: z = Km u / sigma0 (within the bound)
+        st = np.array([s["x_m"][k0], 0.0, _z_at_rest(q, self.km * s["u"][k0 - 1]), 0.0])
+        sim = np.zeros((k1 - k0, 3))
+        open_loop(_pack(q, dt), u, dt, builtin_load, self._lp, st, sim)
+        xs = d * (sim[:, 0] - s["x_m"][k0])
+        return xs if np.all(np.isfinite(xs)) else None
+
+    def _simulate(self, i, plant, scale, length=None):
+        """The moments (fractional samples from the slip's start) at which slip ``i``,
+        simulated as in :meth:`_travel`, passes ``TRAVEL_FRACTIONS`` of the logged
+        travel (None: never, within ``length``), or None if it diverged."""
+        xs = self._travel(i, plant, scale, length)
+        if xs is None:
+            return None
+        travel = self.items[i][4]
+        return [_crossing(xs, f * travel) for f in TRAVEL_FRACTIONS]
+
+    def _aligned_scale(self, i, plant):
+        """The friction scale at which slip ``i`` starts (passes the first fraction) on time.
+
+        The onset of a slip is set by the friction level *of that run* (the breakaway
+        torque), which varies from run to run by a few per cent (temperature, wear,
+        position): a level 2 % off moves the simulated onset by as much as vs does. So
+        each slip's levels (Fc and Fs together) are scaled to start it on time: the root
+        of ``late(scale)``, the simulated slip's shortfall of the first fraction's travel at
+        the logged moment it passed it (larger for a larger scale), within
+        ``ALIGN_RANGE``, to ``ALIGN_TRAVEL`` of the travel, by secant steps from the last plant's
+        scale (else a bracket and brentq); what is left for vs is the slip's course
+        after its onset.
+        """
+        travel, t_log = self.items[i][4], self.items[i][5][0]
+        target = TRAVEL_FRACTIONS[0] * travel
+        length = int(math.ceil(t_log)) + 2
+
+        def late(scale):
+            """How far the simulated slip is behind the logged one at the logged onset
+            moment, relative to the travel (0 when it passes the first fraction then):
+            continuous and increasing in the scale, so secant steps converge."""
+            xs = self._travel(i, plant, scale, length)
+            if xs is None:
+                return math.nan
+            x_at = float(np.interp(t_log, np.arange(len(xs)), xs))
+            return (target - x_at) / travel
+
+        lo, hi = ALIGN_RANGE
+        c0 = self._scale.get(i, 1.0)  # the last plant's scale: a warm start
+        # secant steps from the warm start (a few simulations); a bracket if they fail
+        x0, f0 = c0, late(c0)
+        if not math.isfinite(f0):
+            return None
+        if abs(f0) <= ALIGN_TRAVEL:
+            return c0
+        x1 = min(hi, max(lo, c0 - math.copysign(ALIGN_STEP / 4, f0)))
+        f1 = late(x1)
+        scale = None
+        for _ in range(ALIGN_SECANT):
+            if not math.isfinite(f1):
+                break
+            if abs(f1) <= ALIGN_TRAVEL:
+                scale = x1
+                break
+            if f1 == f0:
+                break
+            x2 = min(hi, max(lo, x1 - f1 * (x1 - x0) / (f1 - f0)))
+            x0, f0, x1, f1 = x1, f1, x2, late(x2)
+        if scale is None:
+            scale = self._bracketed(late, c0)
+            if scale is None:
+                return None
+        self._scale[i] = scale
+        return scale
+
+    @staticmethod
+    def _bracketed(late, c0):
+        """The root of ``late`` by a bracket about ``c0`` and brentq (a bound if none)."""
+        from scipy.optimize import brentq
+
+        lo, hi = ALIGN_RANGE
+        a, b = max(lo, c0 - ALIGN_STEP), min(hi, c0 + ALIGN_STEP)
+        fa, fb = late(a), late(b)
+        while fa > 0 and a > lo:  # starts late even at the smaller scale: widen downwards
+            a, b, fb = max(lo, a - 4 * ALIGN_STEP), a, fa
+            fa = late(a)
+        while fb < 0 and b < hi:
+            a, b, fa = b, min(hi, b + 4 * ALIGN_STEP), fb
+            fb = late(b)
+        if not (math.isfinite(fa) and math.isfinite(fb)):
+            return None
+        if fa >= 0:
+            return a
+        if fb <= 0:
+            return b
+        return brentq(late, a, b, xtol=ALIGN_XTOL)
 
     def errors(self, plant):
-        """Per slip: mean squared timing error of its travel, relative to its length."""
-        p = _pack(plant)
+        """Per slip: mean squared timing error of its course, relative to its length.
+
+        Each slip is first started on time by its own friction scale
+        (:meth:`_aligned_scale`); the error is that of the later fractions of its
+        travel, ``mean(((t_sim - t_log) / n)^2)``. The scales are kept in
+        ``self.scales`` (per slip, for the last plant).
+        """
         out = np.empty(len(self.items))
-        for i, (e, k0, k1, d, travel, logged) in enumerate(self.items):
-            s = e.log.signals
-            dt = float(s["t"][1] - s["t"][0])
-            u = np.ascontiguousarray(s["u"][k0:k1], dtype=float)
-            st = np.array([s["x_m"][k0], 0.0, _z_at_rest(plant, self.km * s["u"][k0 - 1]), 0.0])
-            sim = np.zeros((k1 - k0, 3))
-            open_loop(p, u, dt, builtin_load, self._lp, st, sim)
-            xs = d * (sim[:, 0] - s["x_m"][k0])
-            if not np.all(np.isfinite(xs)):
+        scales = np.full(len(self.items), math.nan)
+        for i, (_e, k0, k1, _d, _travel, logged) in enumerate(self.items):
+            scale = self._aligned_scale(i, plant)
+            c = None if scale is None else self._simulate(i, plant, scale)
+            if c is None:
                 out[i] = np.inf
                 continue
+            scales[i] = scale
             n = k1 - k0
             err = 0.0
-            for f, t_log in zip(TRAVEL_FRACTIONS, logged, strict=True):
-                t_sim = _crossing(xs, f * travel)
+            for t_sim, t_log in zip(c[1:], logged[1:], strict=True):
                 t_sim = n if t_sim is None else t_sim  # never got there: the whole slip late
                 err += ((t_sim - t_log) / n) ** 2
-            out[i] = err / len(TRAVEL_FRACTIONS)
+            out[i] = err / (len(TRAVEL_FRACTIONS) - 1)
+        self.scales = scales
         return out
+
+    def run_scales(self):
+        """Median friction scale per run (path, run) for the last plant: the run-to-run
+        variation of the friction level that the slips' onsets show."""
+        out = {}
+        for (e, *_), sc in zip(self.items, self.scales, strict=True):
+            if math.isfinite(sc):
+                out.setdefault(e.path, []).append(sc)
+        return {k: float(np.median(v)) for k, v in out.items()}
 
     def aggregate(self, errors):
         """Mean of the best-fitting KEEP_FRACTION of the slips (inf if any diverged)."""
@@ -203,7 +349,7 @@ def fit_windows(e, plant, km, window_s=FIT_WINDOW_S):
     s = e.log.signals
     dt = float(s["t"][1] - s["t"][0])
     n = len(s["t"])
-    p = _pack(plant)
+    p = _pack(plant, dt)
     lp = np.zeros(N_LOAD)
     w = max(10, int(round(window_s / dt)))
     x_m = np.asarray(s["x_m"], float)

@@ -31,6 +31,7 @@ SETTLE_EFOLDS = 30.0 # step 1: bristle e-fold distances (Fc/sigma0) to skip afte
 II_ITERATIONS, II_TOL = 8, 0.03  # step 3's correction by simulation: iterations, tolerance
 VS_RANGE = (1e-4, 1.0)  # rad/s: where the multiple-shooting fit looks for vs
 SHOOT_NODES, SHOOT_GRID, SHOOT_RAMPS = 9, 41, 2  # Fs(vs) nodes, vs grid, ramps matched
+SHOOT_RUNS = 8  # ... in each of this many runs at most (per direction where Fs differs)
 SHOOT_GRID_OPEN = 21  # the open-loop slips' grid (x1.6 steps: the walk refines it)
 SHOOT_HORIZON = 30  # samples simulated past each ramp's measured breakaway
 SHOOT_STEP, SHOOT_WALK = 1.47, 8  # exact search: step factor in vs, most steps walked
@@ -92,6 +93,7 @@ class IdentifyResult:
     notes: list = field(default_factory=list)  # what was recognised or inferred
     warnings: list = field(default_factory=list)  # failed checks, outlier runs
     holdout: dict = field(default_factory=dict)  # name -> held-out-run check text
+    between: dict = field(default_factory=dict)  # name -> between-experiments check text
     version: str = __version__
 
     def plant(self):
@@ -123,16 +125,80 @@ def _runs_of(log):
     return split() if split is not None else [log]
 
 
-def _minimum_share(wins, plants, rng, reps=OPEN_RESAMPLES):
-    """Share of bootstrap resamples of the slips in which ``plants[0]`` fits best.
+def simulator_substeps(exps):
+    """The integrator sub-steps of the simulation that wrote every log, else None.
 
-    ``plants`` = (at the minimum, at vs / SHOOT_STEP, at vs * SHOOT_STEP); a neighbour
-    that cannot be simulated (None) never wins. The minimum is "singled out" when it
-    stays lower than both neighbours in most resamples: a statistical test of the dip
-    against the slips' own spread, where the open-loop error has a floor set by model
-    error (the friction varies from run to run) that a fixed contrast would misjudge.
+    Logs that ``fcls simulate`` wrote are re-simulated with the integrator that made them
+    (its discretisation is part of what they record); a rig's log, or a mix, gets
+    :func:`.openloop.resolving_substeps`.
     """
-    errs = [wins.errors(p) if p is not None else None for p in plants]
+    found = set()
+    for es in exps.values():
+        for e in es:
+            cfg = e.log.config or {}
+            if e.log.attrs.get("source") != "simulation" or "plant" not in cfg:
+                return None
+            found.add(cfg["plant"].get("substeps"))
+    return found.pop() if len(found) == 1 and None not in found else None
+
+
+def between_levels(wins, plant):
+    """The friction level each low-velocity run needs, against the levels ``plant`` has.
+
+    Each slip is started on time by its own friction scale (Fc and Fs together,
+    :meth:`.openloop.OpenLoopSlips._aligned_scale`); a run's level is the median of its
+    slips' scales. ``plant`` holds Fc from gross sliding and Fs from the ramps, so the
+    runs' levels are a second measure of the friction level, from another experiment.
+    Returns the runs' levels, their median ``m``, its standard error ``se_m = 1.2533
+    sd / sqrt(n)`` (of a median) and the between-experiments spread
+    ``tau = sqrt(max(0, (m - 1)^2 - se_m^2))`` (DerSimonian-Laird with two experiments,
+    one of them taken as exact), relative; None with fewer than two runs' levels.
+    """
+    wins.errors(plant)
+    runs = wins.run_scales()
+    if len(runs) < 2:
+        return None
+    lv = np.array(list(runs.values()))
+    m = float(np.median(lv))
+    se_m = 1.2533 * float(np.std(lv, ddof=1)) / math.sqrt(len(lv))
+    tau = math.sqrt(max(0.0, (m - 1.0) ** 2 - se_m ** 2))
+    return {"runs": runs, "median": m, "se": se_m, "sd": float(np.std(lv, ddof=1)),
+            "tau": tau}
+
+
+def between_experiments(result, level):
+    """Fc's standard errors carry the between-experiments spread of the friction level.
+
+    ``level`` is :func:`between_levels`'s (Fs's errors already carry it). Records the
+    check in ``result.between`` for ``Fc``, ``Fs`` (and their per-direction values).
+    """
+    if not level:
+        return
+    text = (f"the low-velocity runs' slips start on time at {level['median']:.4g} x the "
+            f"friction level of gross sliding (Fc) and the ramps (Fs) (median of "
+            f"{len(level['runs'])} runs, se {level['se']:.2g}; between runs sd "
+            f"{level['sd']:.2g}, from {min(level['runs'].values()):.4g} to "
+            f"{max(level['runs'].values()):.4g}); between experiments "
+            f"{level['tau']:.2g} (relative), in the standard errors of Fc and Fs")
+    for name in ("Fc", "Fc_pos", "Fc_neg", "Fs", "Fs_pos", "Fs_neg"):
+        est = result.estimates.get(name)
+        if est is None or est.value is None:
+            continue
+        if name.startswith("Fc") and level["tau"] > 0:
+            est.std = math.hypot(est.std or 0.0, level["tau"] * est.value)
+        result.between[name] = text
+
+
+def _minimum_share(wins, errs, rng, reps=OPEN_RESAMPLES):
+    """Share of bootstrap resamples of the slips in which the minimum fits best.
+
+    ``errs`` = the slips' errors (:meth:`.openloop.OpenLoopSlips.errors`) at the minimum,
+    at vs / SHOOT_STEP and at vs * SHOOT_STEP; a neighbour that cannot be simulated
+    (None) never wins. The minimum is "singled out" when it stays lower than both
+    neighbours in most resamples: a statistical test of the dip against the slips' own
+    spread, where the open-loop error has a floor set by model error that a fixed
+    contrast would misjudge.
+    """
     if errs[0] is None or not np.all(np.isfinite(errs[0])):
         return 0.0
     n = len(errs[0])
@@ -259,6 +325,7 @@ def _direction_values(res):
 
 
 DIRECTIONAL = {"Fc": ("Fc_pos", "Fc_neg"), "Fs": ("Fs_pos", "Fs_neg")}
+PAIRED_RUNS = 3  # runs with both directions from which the directions are compared run by run
 
 
 def pool_runs(number, title, results, failures=()):
@@ -267,7 +334,8 @@ def pool_runs(number, title, results, failures=()):
     ``results`` is ``[(Experiment, StepResult)]``. A name not identified in some runs is
     pooled over the others (and says so); not identified in all, the first reason stands.
     Per-direction values are pooled from every run's per-direction fit and kept where
-    the pooled directions differ (3 se and 2 %).
+    the directions differ by 3 se and 2 % (the se of the run-by-run difference where
+    ``PAIRED_RUNS`` runs have both directions, else of the two pools).
     """
     if len(results) == 1 and not failures:
         return results[0][1]
@@ -315,7 +383,15 @@ def pool_runs(number, title, results, failures=()):
         if len(side) == 2:
             p_, n_ = side[kp], side[kn]
             dse = math.hypot(p_.se or 0.0, n_.se or 0.0)
-            if abs(p_.value - n_.value) > max(3 * dse, 0.02 * abs(est[base].value)):
+            diff = p_.value - n_.value
+            paired = [d[kp][0] - d[kn][0] for _, d in dv if kp in d and kn in d]
+            if len(paired) >= PAIRED_RUNS:
+                # within each run both directions see that run's friction level: the
+                # difference of the directions, run by run, is free of the run-to-run
+                # variation that the two pools' standard errors carry
+                diff = float(np.mean(paired))
+                dse = float(np.std(paired, ddof=1)) / math.sqrt(len(paired))
+            if abs(diff) > max(3 * dse, 0.02 * abs(est[base].value)):
                 for key, pv in ((kp, p_), (kn, n_)):
                     where = "v > 0" if key == kp else "v < 0"
                     est[key] = steps.Estimate(key, pv.value, pv.se, est[base].units,
@@ -383,6 +459,9 @@ def identify(paths, experiment=None, assume=None, options=None):
     exps, inputs, notes = load_experiments(paths, experiment)
     result = IdentifyResult(inputs=inputs, notes=notes)
     km, km_assumed, km_source = _km(exps, assume)
+    first_t = next(e.log.signals["t"] for es in exps.values() for e in es)
+    dt_log = float(first_t[1] - first_t[0]) if len(first_t) > 1 else 1e-3
+    own_substeps = simulator_substeps(exps)
     if km_assumed:
         result.assumed["Km"] = km
     else:
@@ -452,6 +531,9 @@ def identify(paths, experiment=None, assume=None, options=None):
         """The identified J, Fc, sigma2 with Km, ``s0`` and its damping-rule sigma1."""
         p = {k: val(k) for k in ("J", "Fc", "sigma2") if val(k) is not None}
         p.update(Km=km, sigma0=s0, sigma1=max(damping_sigma1(s0), 0.0))
+        # the simulator's own sub-steps on its own logs; on a rig's, sub-steps that resolve
+        # this plant's presliding mode at the logs' sample time
+        p["substeps"] = own_substeps or openloop.resolving_substeps(p.get("J"), s0, dt_log)
         return p
 
     def match(e, plant, rows, horizon=None, xtol=1e-6):
@@ -476,38 +558,43 @@ def identify(paths, experiment=None, assume=None, options=None):
     per_direction_fs = False
 
     def shoot_rows():
-        """The ramps matched for Fs(vs): the first SHOOT_RAMPS that broke (per direction
-        where Fs differs by direction), with their runs."""
+        """The ramps matched for Fs(vs): in each run (at most SHOOT_RUNS of them, spread
+        over all), its first that broke (SHOOT_RAMPS of one run alone; per direction where
+        Fs differs by direction). One run's level is not the rig's: it varies from run to
+        run."""
+        runs = [e for e in r2 if e.path in firsts]
+        if len(runs) > SHOOT_RUNS:
+            runs = [runs[int(i * len(runs) / SHOOT_RUNS)] for i in range(SHOOT_RUNS)]
         rows = []
-        for sign in ((1.0, -1.0) if per_direction_fs else (None,)):
-            got = []
-            for e in r2:
-                if e.path not in firsts:
-                    continue
-                for r in firsts[e.path].diagnostics["ramps"]:
-                    if r[2] is not None and (sign is None or r[1] == sign):
-                        got.append((e, r))
-            rows.extend(got[:SHOOT_RAMPS])
+        for e in runs:
+            for sign in ((1.0, -1.0) if per_direction_fs else (None,)):
+                got = [(e, r) for r in firsts[e.path].diagnostics["ramps"]
+                       if r[2] is not None and (sign is None or r[1] == sign)]
+                rows.extend(got[:SHOOT_RAMPS if len(runs) == 1 else 1])
         return rows
 
     def fs_matched_at(vs, plant):
-        """Fs (pos, neg) from the first breaking ramps' moments at ``vs`` (None if none)."""
+        """Fs (pos, neg) from the first breaking ramps' moments at ``vs`` (None if none):
+        per direction, the median over the runs of each run's median."""
         q = dict(plant)
         q["vs"] = vs
-        side = {1.0: [], -1.0: []}
+        side = {1.0: {}, -1.0: {}}
         for e, row in shoot_rows():
             try:
                 est = match(e, q, [row], SHOOT_HORIZON, 1e-5).estimates["Fs"].value
             except ValueError:  # this ramp cannot be matched at this vs: the others can
                 continue
-            side[row[1]].append(est)
-        if not side[1.0] and not side[-1.0]:
+            side[row[1]].setdefault(e.path, []).append(est)
+        per_run = {k: [float(np.median(v)) for v in d.values()] for k, d in side.items()}
+        if not per_run[1.0] and not per_run[-1.0]:
             return None
         if not per_direction_fs:
-            fs = float(np.median(side[1.0] + side[-1.0]))
+            keys = dict.fromkeys(list(side[1.0]) + list(side[-1.0]))
+            fs = float(np.median([np.median(side[1.0].get(k, []) + side[-1.0].get(k, []))
+                                  for k in keys]))
             return fs, fs
-        fp = float(np.median(side[1.0])) if side[1.0] else float(np.median(side[-1.0]))
-        fn = float(np.median(side[-1.0])) if side[-1.0] else fp
+        fp = float(np.median(per_run[1.0])) if per_run[1.0] else float(np.median(per_run[-1.0]))
+        fn = float(np.median(per_run[-1.0])) if per_run[-1.0] else fp
         return fp, fn
 
     def slips(p):
@@ -593,9 +680,12 @@ def identify(paths, experiment=None, assume=None, options=None):
             sharp = np.isfinite(c_min) and c_min < SHOOT_CONTRAST * min(left, right)
             test = ""
         else:  # open loop: the timing error's floor is model error (run-to-run friction)
-            share = _minimum_share(wins, [at(math.exp(x), exact[round(x, 12)][1]) if
-                                          exact[round(x, 12)][1] else None
-                                          for x in (r.x, g - step, g + step)], rng)
+            # the slips' errors at vs and at vs x/÷ SHOOT_STEP: the test, then the SE
+            pts = [vs / SHOOT_STEP, vs, vs * SHOOT_STEP]
+            fs_pts = [fs_matched_at(pts[0], plant), fs, fs_matched_at(pts[2], plant)]
+            per = [wins.errors(at(v, f)) if f else None
+                   for v, f in zip(pts, fs_pts, strict=True)] if fs else [None] * 3
+            share = _minimum_share(wins, [per[1], per[0], per[2]], rng)
             sharp = np.isfinite(c_min) and share >= OPEN_SHARE
             test = f"; lowest in {share:.0%} of the slips resampled, need {OPEN_SHARE:.0%}"
             src += test
@@ -610,11 +700,16 @@ def identify(paths, experiment=None, assume=None, options=None):
                                      reason=why)}, diagnostics=diag), None
         # uncertainty: the slips resampled, the vertex of a parabola through three points
         h = 0.05  # open loop the timing error is rugged on that scale: the walk's steps
-        pts = ([vs * (1 - h), vs, vs * (1 + h)] if kind == "closed"
-               else [vs / SHOOT_STEP, vs, vs * SHOOT_STEP])
-        fs_pts = [fs_matched_at(pts[0], plant) or fs, fs,  # fs: the match at vs
-                  fs_matched_at(pts[2], plant) or fs]
-        per = np.array([wins.errors(at(v, f)) for v, f in zip(pts, fs_pts, strict=True)])
+        if kind == "closed":
+            pts = [vs * (1 - h), vs, vs * (1 + h)]
+            fs_pts = [fs_matched_at(pts[0], plant) or fs, fs,  # fs: the match at vs
+                      fs_matched_at(pts[2], plant) or fs]
+            per = [wins.errors(at(v, f)) for v, f in zip(pts, fs_pts, strict=True)]
+        else:  # computed for the test above
+            fs_pts = [f or fs for f in fs_pts]
+            per = [row if row is not None else wins.errors(at(v, f))
+                   for row, v, f in zip(per, pts, fs_pts, strict=True)]
+        per = np.array(per)
         x3 = np.log(pts)
 
         def vertex(idx):
@@ -627,9 +722,14 @@ def identify(paths, experiment=None, assume=None, options=None):
         se = steps.block_bootstrap(vertex, len(wins.windows), 1, rng) if np.all(
             np.isfinite(per)) else None
         est3 = steps.Estimate("vs", vs, None if se is None else float(se), "rad/s", src)
+        level = between_levels(wins, at(vs, fs)) if kind == "open" else None
         ramps_where = ", ".join(dict.fromkeys(e.path for e, _ in shoot_rows()))
-        src2 = (f"step 2: {ramps_where} (torque_ramps), the first {SHOOT_RAMPS} breaking ramps' "
-                "moments matched by simulation at the step-3 vs")
+        n_runs = len(dict.fromkeys(e.path for e, _ in shoot_rows()))
+        which = (f"the first {SHOOT_RAMPS} breaking ramps'" if n_runs == 1 else
+                 "the first breaking ramp's" + (" per direction" if per_direction_fs else ""))
+        src2 = (f"step 2: {ramps_where} (torque_ramps), {which} moments matched by simulation "
+                "at the step-3 vs" + (f", in each of {n_runs} runs (the median over the runs)"
+                                      if n_runs > 1 else ""))
         step2_now = first2  # the first pass: its spread over the ramps, its diagnostics
         est2 = {}
         for i, key in enumerate(("Fs_pos", "Fs_neg") if per_direction_fs else ("Fs",)):
@@ -638,10 +738,14 @@ def identify(paths, experiment=None, assume=None, options=None):
             if se is not None:
                 slope = (fs_pts[2][i] - fs_pts[0][i]) / (pts[2] - pts[0])
                 f_se = math.hypot(f_se, slope * float(se))
+            if level is not None:  # the low-velocity runs' friction level against the ramps'
+                f_se = math.hypot(f_se, level["tau"] * fs[i])
             est2[key] = steps.Estimate(key, fs[i], f_se, "N m", src2)
         if per_direction_fs:
             f_se = math.hypot(est2["Fs_pos"].std, est2["Fs_neg"].std) / 2
             est2["Fs"] = steps.Estimate("Fs", 0.5 * (fs[0] + fs[1]), f_se, "N m", src2)
+        if level is not None:
+            diag["between_levels"] = level
         return (steps.StepResult(3, "vs from low-velocity motion", "ran",
                                  estimates={"vs": est3}, diagnostics=diag),
                 steps.StepResult(2, "Fs from breakaway", "ran", estimates=est2,
@@ -785,6 +889,7 @@ def identify(paths, experiment=None, assume=None, options=None):
         if shot3 is not None and shot3.estimates["vs"].identified:
             keep(shot3)
             keep(shot2)
+            between_experiments(result, shot3.diagnostics.get("between_levels"))
         elif "vs" in result.estimates and r3:  # the plain step-3 value, checked by simulation
             checked = run3_indirect(next(s for s in result.steps if s.step == 3))
             keep(checked)
@@ -1025,6 +1130,8 @@ def to_toml_doc(result, command=""):
     doc["checks"] = result.checks
     if result.holdout:
         doc["holdout"] = dict(result.holdout)
+    if result.between:
+        doc["between_experiments"] = dict(result.between)
     doc["fit"] = {k: v for k, v in result.fit.items()}
     if result.notes or result.warnings:
         doc["notes"] = {"inputs": list(result.notes), "warnings": list(result.warnings)}
