@@ -142,6 +142,30 @@ def simulator_substeps(exps):
     return found.pop() if len(found) == 1 and None not in found else None
 
 
+def run_bootstrap(fn, groups, rng, reps=steps.BOOTSTRAP):
+    """Standard error of ``fn(index_array)`` with whole groups (runs) resampled.
+
+    ``groups`` names each item's run; with fewer than 3 runs, None. The runs are drawn
+    with replacement and all of a drawn run's items taken (a cluster bootstrap): it
+    carries what a run's items share (its friction level, its model error), which
+    resampling the items alone misses.
+    """
+    names = list(dict.fromkeys(groups))
+    if len(names) < 3:
+        return None
+    members = [np.flatnonzero(np.asarray(groups) == g) for g in names]
+    draws = []
+    for _ in range(reps):
+        pick = rng.integers(0, len(names), len(names))
+        try:
+            draws.append(fn(np.concatenate([members[i] for i in pick])))
+        except (np.linalg.LinAlgError, ValueError, ZeroDivisionError):
+            continue
+    if len(draws) < reps // 2:
+        return None
+    return float(np.std(np.asarray(draws, float), ddof=1))
+
+
 def between_levels(wins, plant):
     """The friction level each low-velocity run needs, against the levels ``plant`` has.
 
@@ -721,6 +745,13 @@ def identify(paths, experiment=None, assume=None, options=None):
 
         se = steps.block_bootstrap(vertex, len(wins.windows), 1, rng) if np.all(
             np.isfinite(per)) else None
+        if se is not None and kind == "open":
+            # the runs resampled too: a run's slips share its level and its model error
+            se_runs = run_bootstrap(vertex, [e.path for e, *_ in wins.items], rng)
+            if se_runs is not None and se_runs > se:
+                src += (f"; standard error from the runs resampled ({se_runs:.2g}; the slips "
+                        f"resampled: {float(se):.2g})")
+                se = se_runs
         est3 = steps.Estimate("vs", vs, None if se is None else float(se), "rad/s", src)
         level = between_levels(wins, at(vs, fs)) if kind == "open" else None
         ramps_where = ", ".join(dict.fromkeys(e.path for e, _ in shoot_rows()))
