@@ -317,3 +317,22 @@ def test_assumed_vs_with_slipping_low_velocity_logs(tmp_path):
     for key in ("Fs_pos", "Fs_neg"):
         assert abs(_err(doc, key, getattr(t, key))) < 0.03, (key, _err(doc, key, getattr(t, key)))
     assert all("nrmse_x" in f for f in doc["fit"].values())
+
+
+def test_ramps_of_a_joined_log_are_matched_in_every_run(tmp_path):
+    """Ramp runs imported into one log (its runs' times run on: the second starts where
+    the first ended) are matched by simulation in every run, not only the first.
+
+    Before, step 2's matching indexed a run's samples by absolute time, so every run after
+    the first failed ("no ramp's breakaway could be matched by simulation (left out)")
+    and Fs came from the first run alone (found by the session-6 trial on logs from an
+    independent simulator)."""
+    t = F.RIG_LIKE.truth
+    rig = F.RIG_LIKE._replace(experiments=("gross_sliding", "breakaway"))
+    logs = _import_set(tmp_path, rig, joined=True)
+    doc, out = _identify(tmp_path, logs, "--assume", f"vs={t.vs}", "--assume",
+                         f"sigma0={t.sigma0}")
+    assert "could be matched" not in out, out
+    assert "pooled over 3 runs" in doc["source"]["Fs_pos"], doc["source"]["Fs_pos"]
+    for key in ("Fs_pos", "Fs_neg"):  # measured: +0.46 %, +0.36 %
+        assert abs(_err(doc, key, getattr(t, key))) < 0.05, (key, _err(doc, key, getattr(t, key)))

@@ -422,8 +422,9 @@ def step2_matched(t, u_held, x_m, km, plant, band, resolution, rows, source="",
         if fs_peak is None:
             out_rows.append((t0, sign, None, t_detect))
             continue
-        i0 = int(round(t0 / dt))
-        k = int(round(t_detect / dt))
+        # sample indexes from the run's own start: a run of a joined log starts at t > 0
+        i0 = int(round((t0 - t[0]) / dt))
+        k = int(round((t_detect - t[0]) / dt))
         a = max(0, i0 - 5)
         b = min(len(u_held), k + (max(k - a, 20) if horizon is None else horizon))
         x0 = float(np.median(x_m[max(0, i0 - 50):i0 + 1]))
