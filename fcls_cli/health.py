@@ -4,8 +4,10 @@ A run that fails a check is *flagged*: the report still shows it, marked, with
 the reason, but keeps it out of shared figure axes and out of every "best
 compensator" statement. The checks and their thresholds (``HealthThresholds``):
 
-- **saturation**: the fraction of samples at which the applied control ``u`` sits
-  at an actuator limit (within 0.1 % of the range) exceeds ``saturation`` (5 %).
+- **saturation**: over the evaluated part of the run (after the warm-up), the
+  fraction of samples at which the applied control ``u`` sits at an actuator limit
+  (within 0.1 % of the range) exceeds ``saturation`` (5 %); the whole run's fraction,
+  warm-up included, is given as well.
 - **compensator beyond the actuator**: the fraction of samples at which
   ``u_comp`` lies outside ``[u_min, u_max]`` exceeds ``beyond_range`` (1 %).
 - **estimate unbounded or not converged**: over the evaluated part of the run
@@ -19,6 +21,14 @@ compensator" statement. The checks and their thresholds (``HealthThresholds``):
 - **learning curve turns upward**: the training curve (largest bump per
   training period, smoothed by a running median of 5 periods) ends more than
   ``upturn`` (1.5) times above its minimum, reached before its last tenth.
+- **bump trend over the evaluation**: the robust (Theil-Sen) line through the
+  evaluated reversals' bumps against time rises, from the first to the last evaluated
+  reversal, by more than ``bump_trend`` (40 %) of their median (at least
+  ``TREND_MIN_REVERSALS`` evaluated reversals): the run is not in a steady state, for
+  example a learning compensator that goes on learning during the evaluation and
+  diverges there; its median bump is no result.
+- **training stopped**: a learning compensator's training run stopped early (the
+  velocity safeguard): the period and the reason are given.
 - **stick never moved**: ``max |v|`` (the true velocity where logged, else ``v_m``)
   stays below ``still`` (5 %) of ``max |v_ref|``
   (for example a PI whose integrator clip is below ``Fs/Km``).
@@ -35,6 +45,7 @@ import numpy as np
 NOT_ESTIMATES = {"d", "u_net", "z_hat", "F_hat", "periods_learned"}
 SMOOTH_PERIODS = 5
 FALLBACK_BLOCK = 0.1  # of the evaluated part: the blocks where no period is known
+TREND_MIN_REVERSALS = 6  # evaluated reversals the bump-trend check needs
 
 
 @dataclass(frozen=True)
@@ -47,6 +58,7 @@ class HealthThresholds:
     growth: float = 100.0
     upturn: float = 1.5
     still: float = 0.05
+    bump_trend: float = 0.40
 
 
 @dataclass
@@ -171,6 +183,47 @@ def drift_allowance(disturbances, duration, t_first, t_last):
     return float(abs(level(t_last) - level(t_first)) / abs(level(t_last)))
 
 
+def bump_trend(times, bumps):
+    """``(rise / median, rise, median)`` of the evaluated reversals' bumps, or None.
+
+    ``rise`` is the Theil-Sen slope (the median of the slopes between every pair of
+    reversals) times the time from the first to the last reversal: how much the bump
+    grows over the evaluation, robust to single outliers and to the alternation of
+    the two directions. None with fewer than ``TREND_MIN_REVERSALS`` finite bumps or a
+    median of 0.
+    """
+    t = np.asarray(times, float)
+    b = np.asarray(bumps, float)
+    ok = np.isfinite(t) & np.isfinite(b)
+    t, b = t[ok], b[ok]
+    if len(b) < TREND_MIN_REVERSALS:
+        return None
+    i, j = np.triu_indices(len(t), 1)
+    dt = t[j] - t[i]
+    keep = dt > 0.0
+    if not np.any(keep):
+        return None
+    slope = float(np.median((b[j] - b[i])[keep] / dt[keep]))
+    rise = slope * float(t[-1] - t[0])
+    med = float(np.median(b))
+    if med <= 0.0:
+        return None
+    return rise / med, rise, med
+
+
+def training_stop(training, period=None):
+    """``(t, period number, reason)`` of a learning compensator's training run that
+    stopped early (``training["training_events"]``), or None."""
+    events = (training or {}).get("training_events") or []
+    if not events or not isinstance(events[0], dict):
+        return None
+    ev = events[0]
+    t = float(ev.get("t", float("nan")))
+    p = (training or {}).get("period") or period
+    k = int(np.floor(t / p)) + 1 if p and np.isfinite(t) else None
+    return t, k, str(ev.get("reason", "stopped"))
+
+
 def learning_upturn(curve):
     """``(end / minimum, period of the minimum)`` of a smoothed learning curve, or None.
 
@@ -191,7 +244,7 @@ def learning_upturn(curve):
 
 def run_health(signals, traces, controller, t_eval, train_curve=None, events=(),
                thresholds=HealthThresholds(), period=None, disturbances=None,
-               duration=None):
+               duration=None, reversals=None, training=None):
     """Every health check of one run.
 
     Parameters
@@ -216,6 +269,11 @@ def run_health(signals, traces, controller, t_eval, train_curve=None, events=(),
         convergence limit by the friction's own relative change.
     duration : float, optional
         The run's planned duration, s (a drift's default time scale).
+    reversals : tuple of arrays, optional
+        ``(times, bumps)`` of the evaluated reversals: the bump-trend check.
+    training : dict, optional
+        A learning compensator's training record (``training_events``: a stopped
+        training; ``train_periods``).
 
     Returns
     -------
@@ -228,11 +286,23 @@ def run_health(signals, traces, controller, t_eval, train_curve=None, events=(),
     for ev in events:
         out.append(Check("stopped", ev.get("t"), 0.0, True,
                          f"stopped at t = {ev['t']:.3f} s ({ev['reason']})"))
+    stop = training_stop(training, period)
+    if stop is not None:
+        ts, k, reason = stop
+        of = (training or {}).get("train_periods")
+        where = f" (period {k}" + (f" of {of}" if of else "") + ")" if k else ""
+        out.append(Check("training stopped", ts, 0.0, True,
+                         f"training stopped at t = {ts:.3f} s{where}: {reason}"))
     if "u" in signals:
-        f = saturation_fraction(signals["u"], u_min, u_max)
+        tt = np.asarray(signals["t"], float)
+        u = np.asarray(signals["u"], float)
+        whole = saturation_fraction(u, u_min, u_max)
+        ev = tt[:len(u)] >= t_eval
+        f = saturation_fraction(u[ev], u_min, u_max) if np.any(ev) else whole
         out.append(Check("saturation", f, th.saturation, f > th.saturation,
-                         f"actuator saturated {100 * f:.1f} % of the time "
-                         f"(limit {100 * th.saturation:g} %)"))
+                         f"actuator saturated {100 * f:.1f} % of the evaluated part "
+                         f"({100 * whole:.1f} % of the whole run, warm-up included) "
+                         f"(limit {100 * th.saturation:g} % of the evaluated part)"))
     if "u_comp" in signals:
         f = beyond_range_fraction(signals["u_comp"], u_min, u_max)
         peak = float(np.max(np.abs(signals["u_comp"]))) if len(signals["u_comp"]) else 0.0
@@ -272,6 +342,15 @@ def run_health(signals, traces, controller, t_eval, train_curve=None, events=(),
             out.append(Check("learning curve", ratio, th.upturn, ratio > th.upturn,
                              f"learning curve ends {ratio:.2f} x its minimum (period {k}) "
                              f"(limit {th.upturn:g} x)"))
+    if reversals is not None:
+        tr = bump_trend(*reversals)
+        if tr is not None:
+            rel, rise, med = tr
+            out.append(Check("bump trend", rel, th.bump_trend, rel > th.bump_trend,
+                             f"the bump {'rises' if rise >= 0 else 'falls'} by "
+                             f"{abs(rise):.3g} rad/s over the evaluated reversals, "
+                             f"{100 * rel:+.3g} % of their median {med:.3g} rad/s (robust "
+                             f"line; limit +{100 * th.bump_trend:g} %)"))
     v_ref = np.asarray(signals["v_ref"], float)
     # the true velocity where the log has it: a tacho's noise or offset is not motion
     name = "v" if "v" in signals else "v_m"

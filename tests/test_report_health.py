@@ -99,9 +99,12 @@ def test_health_checks_on_constructed_signals():
            "u_comp": np.zeros_like(t)}
     ctrl = {"u_min": -4.8, "u_max": 4.8}
     assert not any(c.failed for c in run_health(sig, {}, ctrl, 5.0))
-    sig["u"] = np.where(t < 1.0, 4.8, 0.0)  # saturated 10 % of the run
+    sig["u"] = np.where(t >= 9.5, 4.8, 0.0)  # saturated 10 % of the evaluated part
     (sat,) = [c for c in run_health(sig, {}, ctrl, 5.0) if c.name == "saturation"]
     assert sat.value == pytest.approx(0.1, abs=1e-3) and sat.failed
+    sig["u"] = np.where(t < 1.0, 4.8, 0.0)  # in the warm-up only: not judged
+    (sat,) = [c for c in run_health(sig, {}, ctrl, 5.0) if c.name == "saturation"]
+    assert sat.value == 0.0 and not sat.failed and "10.0 % of the whole run" in sat.text
     sig["u"] = np.zeros_like(t)
     # an estimate that ramps through the evaluation has not converged; a settled one has
     ramp, settled = 1.0 + np.exp(0.5 * t), 2.0 + np.exp(-t)

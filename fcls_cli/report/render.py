@@ -8,6 +8,7 @@ from pathlib import Path
 import jinja2
 
 from fcls_cli.errors import UsageError
+from fcls_cli.health import TREND_MIN_REVERSALS
 from fcls_cli.metrics import CORNER_JUMP, MIN_POST
 from fcls_cli.replay import STOP_TOLERANCE
 
@@ -75,4 +76,4 @@ def render(report, templates=TEMPLATES):
     """The report as HTML text."""
     return environment(templates).get_template("report.html.j2").render(
         report=report, corner_jump=CORNER_JUMP, min_post=MIN_POST,
-        stop_tolerance=STOP_TOLERANCE)
+        stop_tolerance=STOP_TOLERANCE, trend_min_reversals=TREND_MIN_REVERSALS)
