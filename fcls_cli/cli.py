@@ -371,20 +371,18 @@ def compensate(v, log, out_dir, specs, params_file, sets, train_periods, weights
     if v.level >= 0:
         for note in getattr(outcomes, "notes", []):
             _echo(f"note: {note}", err=True)
-    base = next((o.median_bump for o in outcomes if o.label == "none"), None)
     for o in outcomes:
         line = f"{o.label:<16} {o.path}"
         if o.median_bump is not None and not o.events:
             line += f"  median bump {o.median_bump:.4g} rad/s"
-            if base and not open_loop:
-                line += f"  factor {base / o.median_bump:.3g}"
+            if o.factor is not None:
+                line += f"  factor {o.factor:.3g}" + "".join(f" [{m}]" for m in o.marks)
         if o.training.get("train_periods"):
-            stop = o.training.get("early_stop")
-            line += f"  (trained {o.training['train_periods']} periods" + (
-                f", early stopping: the weights after {stop['periods']} kept)" if stop
-                else ")")
+            line += f"  ({replay.training_summary(o.training)})"
         for ev in o.events:
             line += f"  [{ev['reason']} at t = {ev['t']:.3f} s]"
+        if o.flags and not o.events:
+            line += f"  flagged: {'; '.join(o.flags)}"
         v.result(line)
     for label, reason in getattr(outcomes, "not_run", {}).items():
         v.result(f"{label:<16} not run: {reason}")
@@ -450,8 +448,7 @@ def report(v, logs, out, json_path, csv_path, baseline, title, thesis, pre, post
                             corner=corner, level=ci_level, resamples=resamples, seed=seed)
     command = shlex.join(["fcls", *sys.argv[1:]]) if sys.argv else "fcls report"
     with _outputs(v, force):
-        outputs.plan([out, json_path, csv_path], logs, force, [figures_dir],
-                     may_create_dirs=False)
+        outputs.plan([out, json_path, csv_path], logs, force, [figures_dir])
         outputs.check_pattern_free(figures_dir, "scenario*-*.png", force, "a figure", logs)
         outputs.check_not_in_pattern([out, json_path, csv_path], figures_dir,
                                      "scenario*-*.png", "a figure of --figures")
@@ -464,11 +461,12 @@ def report(v, logs, out, json_path, csv_path, baseline, title, thesis, pre, post
             b = e.stat("bump")
             line += f" median bump {b:.4g} rad/s" if b is not None else " no complete reversal"
             if e.factor is not None:
-                line += f"  factor {e.factor:.3g}"
+                line += f"  factor {e.factor:.3g}" + "".join(f" [{m}]" for m in e.factor_marks)
             if e.diverged:
                 line += f"  {e.diverged}"
-            elif e.flagged:
-                line += f"  flagged: {'; '.join(e.flags)}"
+            rest = [f for f in e.flags if f != e.diverged]
+            if rest:
+                line += f"  flagged: {'; '.join(rest)}"
             v.result(line)
         for label, reason in getattr(sc, "not_run", {}).items():
             v.result(f"  [{sc.index}] {label:<16} not run: {reason}")

@@ -38,7 +38,7 @@ from fcls_cli.config import (
     default_config,
 )
 from fcls_cli.errors import DataError, UsageError
-from fcls_cli.health import learning_upturn
+from fcls_cli.health import learning_upturn, training_stop
 from fcls_cli.loop import estimate_open_loop, simulate
 from fcls_cli.metrics import median_bump
 from fcls_cli.references import (
@@ -416,6 +416,13 @@ class ReplayOutcome:
     training: dict
     events: list
     median_bump: float | None
+    flags: list = None  # failed health checks (as ``fcls report`` judges the run)
+    factor: float | None = None  # the baseline's (``none``'s) median bump / this run's
+    marks: list = None  # "flagged", "baseline flagged": why the factor is no result
+
+    def __post_init__(self):
+        self.flags = list(self.flags or [])
+        self.marks = list(self.marks or [])
 
 
 class ReplayOutcomes(list):
@@ -431,11 +438,24 @@ class ReplayOutcomes(list):
         The reference period used, s.
     """
 
-    def __init__(self, items=(), not_run=None, notes=None, period=None):
+    def __init__(self, items=(), not_run=None, notes=None, period=None, factors=False):
         super().__init__(items)
         self.not_run = dict(not_run or {})
         self.notes = list(notes or [])
         self.period = period
+        if factors:
+            self._factors()
+
+    def _factors(self):
+        """Each run's factor against ``none``, marked as ``fcls report`` marks it."""
+        base = next((o for o in self if o.label == "none"), None)
+        if base is None or not base.median_bump:
+            return
+        for o in self:
+            if o.median_bump and not o.events:
+                o.factor = base.median_bump / o.median_bump
+                o.marks = (["flagged"] if o.flags else []) + (
+                    ["baseline flagged"] if base.flags and o is not base else [])
 
 
 def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
@@ -598,19 +618,31 @@ def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
             if training:
                 result.attrs["training"] = json.dumps(training, sort_keys=True,
                                                       default=_json_safe)
+            flags = [] if open_loop else _health_flags(result, target)
             logmod.write_log_staged(tx, result, target)
             done[v.label] = ReplayOutcome(v.label, v.name, target, training, result.events,
-                                          median_bump(result.metrics()))
+                                          median_bump(result.metrics()), flags)
             del result
         interrupt.check()
         outcomes = ReplayOutcomes([done[v.label] for v in variants if v.label in done],
-                                  not_run, notes, ref.period)
+                                  not_run, notes, ref.period, factors=not open_loop)
         tx.commit()  # all or nothing under the final names
     finally:
         tx.discard()
         if created and not any(out_dir.iterdir()):
             out_dir.rmdir()
     return outcomes
+
+
+def _health_flags(result, target):
+    """The failed health checks of a replay (``fcls report``'s, default options)."""
+    from fcls_cli.health import failures
+    from fcls_cli.report.data import log_health
+
+    try:
+        return failures(log_health(result, path=target)[0])
+    except DataError:
+        return []
 
 
 def learning_obstacle(cfg, ref, train_periods, open_loop, saved, no_period):
@@ -668,36 +700,87 @@ def _train(log, ref, variant, cfg, saved, train_periods, open_loop, train_drift=
         training["training_events"] = trained.events
         curve = {f"train_{k}": v for k, v in trained.analysis.items()}
         del trained
-        stop = _early_stop(curve, ref.period, train_periods) if early_stop else None
+        halted = training_stop(training, ref.period)
+        if halted is not None:
+            training["stopped"] = {"t": halted[0], "period": halted[1], "reason": halted[2]}
+        stop = (_early_stop(curve, ref.period, train_periods, halted is not None)
+                if early_stop else None)
         if stop is not None:
             best, index, ratio = stop
-            best_ref = training_reference(log, ref, best)
-            train_cfg["run"]["duration"] = len(best_ref.v_ref) / cfg["run"]["sample_rate_hz"]
-            state = simulate(train_cfg, reference=best_ref, comp_state=saved[0] if saved
-                             else None).state
+            start = saved[0] if saved else None
+            if best > 0:
+                best_ref = training_reference(log, ref, best)
+                train_cfg["run"]["duration"] = (len(best_ref.v_ref)
+                                                / cfg["run"]["sample_rate_hz"])
+                state = simulate(train_cfg, reference=best_ref, comp_state=start).state
+            else:
+                state = start  # the untrained network (or the loaded weights)
+            kept = (f"the weights after {best} of {train_periods} periods are kept" if best
+                    else "the untrained network (period 0) is kept" + (
+                        ", the loaded weights" if saved else ""))
+            if halted is not None:
+                why = (f"the training stopped at t = {halted[0]:.3f} s (period "
+                       f"{halted[1]}: {halted[2]}); its best period came before")
+            else:
+                why = (f"the learning curve ended {ratio:.3g} x above its minimum (more "
+                       f"than {STOP_TOLERANCE:g} x)")
             training["early_stop"] = {
                 "periods": best, "curve_index": index, "end_ratio": ratio,
-                "rule": f"the learning curve ended {ratio:.3g} x above its minimum (more "
-                        f"than {STOP_TOLERANCE:g} x): the weights after {best} of "
-                        f"{train_periods} periods are kept"}
+                "rule": f"{why}: {kept}"}
     training.setdefault("train_periods", 0)
     return state, training, curve
 
 
-def _early_stop(curve, period, train_periods):
-    """``(periods, curve index, end / minimum)`` where early stopping applies, or None."""
-    bumps, times = curve.get("train_period_bump"), curve.get("train_period_t")
-    if bumps is None or times is None or not period:
+def _early_stop(curve, period, train_periods, stopped=False):
+    """``(periods, curve index, end / minimum)`` where early stopping applies, or None.
+
+    ``periods`` may be 0: the untrained network was best (the first period's bump,
+    made before any learning, is the curve's minimum). A training that ``stopped``
+    early (the safeguard) always falls back to its best period: to the curve's
+    minimum (smoothed where the curve is long enough, else raw), or to period 0
+    where no period was completed.
+    """
+    if not period:
         return None
+    bumps, times = curve.get("train_period_bump"), curve.get("train_period_t")
+    if bumps is None or times is None or not len(bumps):
+        return (0, None, float("inf")) if stopped else None
     up = learning_upturn(bumps)
     if up is None or up[0] <= STOP_TOLERANCE:
-        return None
+        if not stopped:
+            return None
+        c = np.asarray(bumps, float)
+        if up is None:
+            if not np.any(np.isfinite(c)):
+                return 0, None, float("inf")
+            index = int(np.nanargmin(c))
+            ratio = float(c[-1] / c[index]) if c[index] > 0 else float("inf")
+            up = (ratio, index + 1)
     index = up[1] - 1
     # the bump of period k is made by the weights learned in the k periods before it
-    best = int(round(float(times[index]) / period - 0.5))
-    if not 1 <= best < train_periods:
+    best = max(0, int(round(float(times[index]) / period - 0.5)))
+    if best >= train_periods:
         return None
     return best, index, up[0]
+
+
+def training_summary(training):
+    """What a learning compensator's training did, in words (console and report):
+    ``trained 150 periods``, the early stop, a training stopped by the safeguard."""
+    if not training or not training.get("train_periods"):
+        return ""
+    n = training["train_periods"]
+    halted = training.get("stopped")
+    if isinstance(halted, dict):
+        text = (f"training of {n} periods stopped at t = {halted['t']:.3f} s (period "
+                f"{halted.get('period')}: {halted.get('reason')})")
+    else:
+        text = f"trained {n} periods"
+    stop = training.get("early_stop")
+    if isinstance(stop, dict):
+        text += (f", early stopping: the weights after {stop['periods']} kept" if
+                 stop.get("periods") else ", early stopping: the untrained network kept")
+    return text
 
 
 def _learned_nothing(state, training):

@@ -52,6 +52,7 @@ VARIANT_COLORS = ("#17becf", "#bcbd22", "#7f7f7f", "#aec7e8", "#ffbb78", "#98df8
                   "#ff9896", "#c5b0d5", "#c49c94", "#dbdb8d", "#9edae5",
                   "#393b79", "#637939", "#8c6d31", "#7b4173", "#3182bd")  # none near a
 # compensator's own colour (#843c39 and #f7b6d2 were too close to fixed's and lfffc2's)
+DUPLICATE_STYLES = ("--", "-.", (0, (1, 1)), (0, (5, 1, 1, 1, 1, 1)))
 PLANT_KEYS = ("J", "Km", "Fc", "Fs", "vs", "sigma0", "sigma1", "sigma2", "Fc_pos", "Fc_neg",
               "Fs_pos", "Fs_neg", "vs_pos", "vs_neg", "sigma2_pos", "sigma2_neg", "model")
 
@@ -109,6 +110,7 @@ class RunEntry:
     factor_true: float | None = None  # the factor on the true velocity's bumps
     factor_dir: dict = field(default_factory=dict)  # "+"/"-" -> (factor, lo, hi)
     color: str = "#000000"
+    linestyle: str = "-"  # a repeated label's runs differ in line style as well
     corners: int = 0  # evaluated reversals whose window holds a reference corner
     cuts: int = 0  # evaluated reversals whose window was cut before the next corner
     # why this run's factors are no result: "flagged" (the run) and/or "baseline flagged"
@@ -132,7 +134,8 @@ class RunEntry:
         estimates; values are fractions (saturation, beyond range, trend) or ratios.
         """
         cols = {"saturation": None, "beyond_range": None, "estimate trend": None,
-                "estimate growth": None, "learning curve": None, "moved": None}
+                "estimate growth": None, "learning curve": None, "bump trend": None,
+                "moved": None}
         for c in self.health:
             col = ("estimate trend" if c.name.startswith("estimate ") else
                    "estimate growth" if c.name.startswith("growth ") else c.name)
@@ -142,6 +145,17 @@ class RunEntry:
             if old is None or (c.failed, c.value) > (old[1], old[0]):
                 cols[col] = (c.value, c.failed)
         return cols
+
+    @property
+    def trained_text(self):
+        """``trained N periods``, or where the training stopped (the safeguard)."""
+        tr = self.training or {}
+        n = tr.get("train_periods", 0)
+        halted = tr.get("stopped")
+        if isinstance(halted, dict):
+            return (f"training of {n} periods stopped at t = {halted.get('t', 0.0):.3f} s "
+                    f"(period {halted.get('period')}: {halted.get('reason')})")
+        return f"trained {n} periods"
 
     @property
     def shown_label(self):
@@ -430,11 +444,12 @@ def reference_period(log, reversals=()):
     return None, ""
 
 
-def entry_from_log(path, options, thresholds=None):
-    """Read one log and reduce it to a RunEntry with its PlotData (``thresholds``:
-    the health checks', default :class:`HealthThresholds`)."""
+def log_health(log, options=None, thresholds=None, path=None):
+    """``(health checks, RunMetrics, training record)`` of one log (in memory): what
+    :func:`entry_from_log` and ``fcls compensate``'s summary judge a run by."""
+    options = options or MetricOptions()
     thresholds = thresholds or HealthThresholds()
-    log = logmod.read_log(path)
+    where = path or log.path
     log.require(["v_ref", "v_m"], "for the reversal analysis")
     s = log.signals
     t, v_ref, v_m = s["t"], s["v_ref"], s["v_m"]
@@ -443,27 +458,40 @@ def entry_from_log(path, options, thresholds=None):
     planned = float(planned) if isinstance(planned, int | float) and planned > 0 else None
     rm = run_metrics(t, v_ref, v_m, options, v_true=s.get("v"), a_ref=s.get("a_ref"),
                      duration=planned)
-    name = log.attrs.get("compensator") or "none"
-    label = log.attrs.get("label") or name
-    comp = COMPENSATORS.get(name)
     training = None
     if log.attrs.get("training"):
         try:
             training = json.loads(log.attrs["training"])
         except ValueError:
-            raise DataError(f"{path}: attribute 'training' is not JSON") from None
-    estimates = [(k, float(v[-1]), _unit(log.trace_units.get(k))) for k, v in
-                 log.traces.items() if len(v)]
+            raise DataError(f"{where}: attribute 'training' is not JSON") from None
     length = planned if planned is not None else (t[-1] - t[0] if len(t) else 0.0)
     curve = log.analysis.get("train_period_bump")
     stop = (training or {}).get("early_stop")
-    if curve is not None and isinstance(stop, dict) and "curve_index" in stop:
+    if curve is not None and isinstance(stop, dict) and stop.get("curve_index") is not None:
         curve = curve[:int(stop["curve_index"]) + 1]  # the weights kept are those of here
     period, _ = reference_period(log, rm.reversals)
     health = run_health(s, log.traces, cfg.get("controller", {}),
                         (t[0] if len(t) else 0.0) + options.warmup * length, curve,
                         log.events, thresholds, period=period,
-                        disturbances=cfg.get("disturbances"), duration=length)
+                        disturbances=cfg.get("disturbances"), duration=length,
+                        reversals=([r.t for r in rm.reversals if not r.warmup],
+                                   [r.bump for r in rm.reversals if not r.warmup]),
+                        training=training)
+    return health, rm, training
+
+
+def entry_from_log(path, options, thresholds=None):
+    """Read one log and reduce it to a RunEntry with its PlotData (``thresholds``:
+    the health checks', default :class:`HealthThresholds`)."""
+    log = logmod.read_log(path)
+    health, rm, training = log_health(log, options, thresholds, path)
+    s = log.signals
+    t, v_ref, v_m = s["t"], s["v_ref"], s["v_m"]
+    name = log.attrs.get("compensator") or "none"
+    label = log.attrs.get("label") or name
+    comp = COMPENSATORS.get(name)
+    estimates = [(k, float(v[-1]), _unit(log.trace_units.get(k))) for k, v in
+                 log.traces.items() if len(v)]
     plot = PlotData()
     e = v_ref - v_m
     plot.env_t, plot.env_lo, plot.env_hi = _decimate_envelope(t, e)
@@ -708,6 +736,22 @@ def _assign_colors(entries):
             e.color = COMPENSATOR_COLORS[e.label]
         else:
             e.color = VARIANT_COLORS[zlib.crc32(e.label.encode("utf-8")) % len(VARIANT_COLORS)]
+    # a label given more than once (three lfffc runs of other training lengths): the
+    # first keeps its colour, each repeat takes the next colour no run of the scenario
+    # has, and a line style of its own (DUPLICATE_STYLES)
+    used = [e.color for e in entries]
+    seen = {}
+    for e in entries:
+        k = seen.get(e.label, 0)
+        seen[e.label] = k + 1
+        if not k:
+            continue
+        start = zlib.crc32(e.label.encode("utf-8")) + k
+        free = [VARIANT_COLORS[(start + i) % len(VARIANT_COLORS)]
+                for i in range(len(VARIANT_COLORS))]
+        e.color = next((c for c in free if c not in used), free[0])
+        used.append(e.color)
+        e.linestyle = DUPLICATE_STYLES[(k - 1) % len(DUPLICATE_STYLES)]
 
 
 def _choose_zoom(sc, baseline):
