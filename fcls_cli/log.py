@@ -193,14 +193,14 @@ def check_output(path, force):
     outputs.check_output(path, force)
 
 
-def write_files_atomically(files):
+def write_files_atomically(files, dirs=()):
     """Write ``{path: text or bytes}`` all or nothing (:func:`fcls_cli.outputs.write_files`).
 
     Each file goes to a temporary name beside its target, flushed and fsynced; only
     when every one is complete are they put in place. On any exception (interruption
     included) the temporary files are removed and no target is touched.
     """
-    outputs.write_files(files)
+    outputs.write_files(files, dirs=dirs)
 
 
 def _dataset(group, name, data, units):

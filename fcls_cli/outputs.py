@@ -629,6 +629,8 @@ class Transaction:
         self.force = _FORCE.get() if force is None else force
         self.staged = []  # (tmp, target)
         self._names = {}  # tmp -> the name as given (for messages)
+        self.created_dirs = []  # planned output directories this transaction made
+        self._committed = False
 
     def __enter__(self):
         return self
@@ -638,11 +640,34 @@ class Transaction:
         return False
 
     def discard(self):
-        """Remove every staged temporary file."""
+        """Remove every staged temporary file, and before a commit every directory
+        :meth:`make_dir` created (where it is empty)."""
         while self.staged:
             tmp, _ = self.staged.pop()
             with contextlib.suppress(OSError):
                 os.unlink(tmp)
+        if not self._committed:
+            while self.created_dirs:
+                with contextlib.suppress(OSError):
+                    os.rmdir(self.created_dirs.pop())
+
+    def make_dir(self, path):
+        """Create a planned output directory (absent, its parent checked by :func:`plan`)
+        for the files staged into it; it is removed again unless the commit completes."""
+        path = Path(path)
+        if path.is_dir():
+            return path
+        try:
+            os.mkdir(path)
+        except FileExistsError:
+            if not path.is_dir():
+                raise UsageError(f"{shown(path)}: exists and is not a directory") from None
+            return path
+        except OSError as exc:
+            raise OutputError(f"{shown(path)}: cannot create the directory "
+                              f"({_os_reason(exc)})") from None
+        self.created_dirs.append(path)
+        return path
 
     def stage(self, path, write):
         """Write one output: ``write(fileobj)`` fills a binary file; return the temp path.
@@ -751,6 +776,7 @@ class Transaction:
             if steps and not steps[-1][3]:
                 steps[-1][3] = _placed(steps[-1][0], steps[-1][1])
             if len(steps) == len(self.staged) and all(st[3] for st in steps):
+                self._committed = True
                 self._finish(steps)  # the last rename was done: complete
                 raise
             with _signals_held():
@@ -759,6 +785,7 @@ class Transaction:
                 raise OutputError(f"{shown(current)}: cannot write "
                                   f"({_os_reason(exc)}); nothing written") from None
             raise
+        self._committed = True
         self._finish(steps)
 
     def _finish(self, steps):
@@ -790,9 +817,13 @@ def guarded(fh):
     return _GuardedFile(fh)
 
 
-def write_files(files, force=None):
-    """Write ``{path: text or bytes}`` all or nothing (see :class:`Transaction`)."""
+def write_files(files, force=None, dirs=()):
+    """Write ``{path: text or bytes}`` all or nothing (see :class:`Transaction`);
+    ``dirs``: planned output directories, created for the files and removed again
+    where the writing fails."""
     with Transaction(force) as tx:
+        for d in dirs:
+            tx.make_dir(d)
         for path, content in files.items():
             tx.stage_bytes(path, content)
         tx.commit()

@@ -44,13 +44,16 @@ def make_report(paths, out_html, json_path=None, csv_path=None, baseline="none",
         w.writerows(data.to_csv_rows(rep))
         texts[Path(csv_path)] = buf.getvalue()
     blobs = {}
+    dirs = []
     if figures_dir is not None:
         figures_dir = Path(figures_dir)
-        if not figures_dir.is_dir():
+        if figures_dir.exists() and not figures_dir.is_dir():
             raise UsageError(f"{figures_dir}: not a directory")
+        if not figures_dir.exists():
+            dirs.append(figures_dir)  # a planned output: created with the figures
         for sc in rep.scenarios:
             for name, uri in sc.figures.items():
                 blobs[figures_dir / f"scenario{sc.index}-{name}.png"] = base64.b64decode(
                     uri.split(",", 1)[1])
-    write_files_atomically({**texts, **blobs})
+    write_files_atomically({**texts, **blobs}, dirs=dirs)
     return rep

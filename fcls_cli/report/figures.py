@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import base64
 import io
+import textwrap
 
 import matplotlib
 
@@ -105,8 +106,9 @@ def factor_bars(sc):
                   "(bars: interval of the factor)"
                   + ("\nthe baseline is flagged: these factors are no result" if base_marks
                      else ""), color="#c00" if base_marks else "k")
-    _note(fig, flagged, "no factor drawn")
-    fig.tight_layout(rect=(0, 0.04 if flagged else 0, 1, 1))
+    named = flagged + [e for e in sc.entries if e.factor is None and e.diverged]
+    _note(fig, named, "no factor drawn")
+    fig.tight_layout(rect=(0, 0.04 if named else 0, 1, 1))
     return _uri(fig)
 
 
@@ -129,9 +131,18 @@ def _panel_grid(n_flagged, base_rows=1, base_cols=1, width=8.0, height=3.0, flag
     return fig, shared, own
 
 
+FLAG_TITLE_LINES = 3
+
+
 def _flag_title(ax, e):
-    ax.set_title(f"{e.shown_label} (own axes): {'; '.join(e.flags)[:110]}", fontsize=7,
-                 color="#c00", loc="left")
+    """A flagged panel's title, wrapped to the figure's width (the health table has
+    every reason in full)."""
+    width = max(40, int(ax.figure.get_figwidth() * 72 / (7 * 0.6)) - 6)
+    lines = textwrap.wrap(f"{e.shown_label} (own axes): {'; '.join(e.flags)}", width)
+    if len(lines) > FLAG_TITLE_LINES:
+        lines = lines[:FLAG_TITLE_LINES]
+        lines[-1] = lines[-1][:width - 24].rstrip() + " … (see the health table)"
+    ax.set_title("\n".join(lines), fontsize=7, color="#c00", loc="left")
 
 
 def reversal_zoom(sc):
@@ -147,8 +158,10 @@ def reversal_zoom(sc):
     a1.plot(ref.zoom_t, ref.zoom_v_ref, "k--", lw=1.2, label="v_ref")
     for e in healthy:
         p = e.plot
-        a1.plot(p.zoom_t, p.zoom_v_m, "-", color=e.color, label=e.label, lw=1.0, gid=e.label)
-        a2.plot(p.zoom_t, p.zoom_v_ref - p.zoom_v_m, "-", color=e.color, lw=1.0, gid=e.label)
+        a1.plot(p.zoom_t, p.zoom_v_m, ls=e.linestyle, color=e.color, label=e.label, lw=1.0,
+                gid=e.label)
+        a2.plot(p.zoom_t, p.zoom_v_ref - p.zoom_v_m, ls=e.linestyle, color=e.color, lw=1.0,
+                gid=e.label)
     a1.set_ylabel("velocity (rad/s)")
     lim = np.max(np.abs(ref.zoom_v_ref)) * 1.1
     if lim > 0:
@@ -159,7 +172,7 @@ def reversal_zoom(sc):
     a1.legend(fontsize=8, ncol=3, loc="upper left")
     a2.axhline(0, color="k", lw=0.6)
     a2.set_ylabel("error v_ref - v_m (rad/s)")
-    a2.set_xlabel(f"time from the reversal at t = {sc.zoom_reversal:.3f} s (s)")
+    a2.set_xlabel(f"time from the reversal (s); the reversal at t = {sc.zoom_reversal:.3f} s")
     for (ax,), e in zip(own, flagged, strict=True):
         p = e.plot
         ax.plot(p.zoom_t, p.zoom_v_ref - p.zoom_v_m, ":", color=e.color, lw=1.0, gid=e.label)
@@ -271,14 +284,14 @@ def bump_per_period(sc):
     fig, shared, own = _panel_grid(len(flagged), base_cols=ncol, width=9 if trains else 7,
                                    height=3.4, flag_h=2.0)
 
-    def periods(ax, e, style="o-"):
-        ax.plot(e.plot.period_t, e.plot.period_bump, style, ms=3, color=e.color,
-                label=e.label, gid=e.label)
+    def periods(ax, e, style=None):
+        ax.plot(e.plot.period_t, e.plot.period_bump, marker="o", ls=style or e.linestyle,
+                ms=3, color=e.color, label=e.label, gid=e.label)
         ax.set_yscale("log")
 
-    def training(ax, e, style="-"):
-        ax.plot(np.arange(1, len(e.plot.train_bump) + 1), e.plot.train_bump, style, lw=1.2,
-                color=e.color, label=e.label, gid=e.label)
+    def training(ax, e, style=None):
+        ax.plot(np.arange(1, len(e.plot.train_bump) + 1), e.plot.train_bump,
+                ls=style or e.linestyle, lw=1.2, color=e.color, label=e.label, gid=e.label)
         ax.set_yscale("log")
 
     a1 = shared[0][0]
@@ -300,7 +313,7 @@ def bump_per_period(sc):
             a2.legend(fontsize=7)
     for row, e in zip(own, flagged, strict=True):
         if e in runs:
-            periods(row[0], e, "o:")
+            periods(row[0], e, ":")
         if trains and e in trains:
             training(row[1], e, ":")
         _flag_title(row[0], e)
