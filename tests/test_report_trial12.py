@@ -1,0 +1,237 @@
+"""Issue 12, third review (the reviewer's trial on held-out scenarios, /tmp/trial12):
+learning that diverges during the evaluation, a training stopped by the safeguard, the
+saturation over the evaluated part, marked factors on the console, duplicate labels'
+colours and the figures' smaller items."""
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from fcls_cli.cli import main
+from fcls_cli.health import HealthThresholds, bump_trend, run_health
+from fcls_cli.loop import simulate
+from fcls_cli.replay import _early_stop, compensate, parse_variant
+from fcls_cli.report import make_report
+from tests.conftest import make_config
+
+STAMP = "2000-01-01T00:00:00+00:00"
+DT = 1e-3
+# the reviewer's S2: spreeuwers1999, turnaround 15/2/0.3, K = 0.2, heating drift +20 %
+S2 = ("run.duration=40", "reference.v_max=15", "reference.margin=2", "reference.plateau=0.3",
+      "disturbances.drift=heating", "disturbances.drift_amount=0.2",
+      "sensors.tacho_noise=0.02", "controller.K=0.2")
+
+
+@pytest.fixture(scope="module")
+def s2(tmp_path_factory):
+    """S2 replayed through lfffc at learning rates 0.5, 1 (early-stopped in training,
+    diverging in the evaluation) and 3 (training stopped by the safeguard), and fixed."""
+    d = tmp_path_factory.mktemp("s2")
+    cfg = make_config(*S2, preset="spreeuwers1999", reference="turnaround")
+    cfg["seed"] = 3
+    simulate(cfg).to_hdf5(d / "s2.h5", created_utc=STAMP)
+    out = compensate(d / "s2.h5", d / "rep", [parse_variant(s) for s in (
+        "lr05=lfffc:learning_rate=0.5", "lr1=lfffc:learning_rate=1",
+        "lr3=lfffc:learning_rate=3", "fixed")], train_periods=30)
+    return d, {o.label: o for o in out}
+
+
+# --- P1: divergence during the evaluation --------------------------------------------
+
+def test_bump_trend_on_constructed_reversals():
+    t = np.arange(20.0, 40.0, 0.8)
+    steady = 0.5 + 0.05 * (-1.0) ** np.arange(len(t))  # the two directions alternate
+    rising = np.linspace(0.9, 2.9, len(t))  # lr1's evaluated bumps
+    assert abs(bump_trend(t, steady)[0]) < 0.05
+    rel, rise, med = bump_trend(t, rising)
+    assert rise == pytest.approx(2.0, rel=1e-6) and rel == pytest.approx(2.0 / 1.9, rel=1e-6)
+    assert bump_trend(t[:5], rising[:5]) is None  # too few reversals to say
+    sig = {"t": np.arange(0, 40, DT)}
+    sig["v_ref"] = 10 * np.sin(sig["t"])
+    sig["v_m"] = sig["v_ref"]
+    checks = {c.name: c for c in run_health(sig, {}, {}, 20.0, reversals=(t, rising))}
+    assert checks["bump trend"].failed and "rises by 2 rad/s" in checks["bump trend"].text
+    assert not any(c.failed for c in run_health(sig, {}, {}, 20.0, reversals=(t, steady)))
+    assert HealthThresholds().bump_trend == 0.4
+
+
+def test_learning_that_diverges_in_the_evaluation_is_flagged_and_never_best(s2, tmp_path):
+    """S2 lr05 and lr1 (reviewer's P1): early-stopped in training, they go on learning in
+    the evaluation and diverge there; both are flagged by the bump trend and kept out of
+    the "better" statement, which the healthy fixed run then makes alone."""
+    d, _ = s2
+    rep = make_report([d / "rep"], tmp_path / "r.html", json_path=tmp_path / "r.json")
+    (sc,) = rep.scenarios
+    by = {e.label: e for e in sc.entries}
+    for label in ("lr05", "lr1"):
+        trend = next(c for c in by[label].health if c.name == "bump trend")
+        assert trend.failed and trend.value > 0.5, (label, trend.text)
+        assert by[label].factor_marks == ["flagged"]
+    for label in ("none", "fixed"):
+        trend = next(c for c in by[label].health if c.name == "bump trend")
+        assert not trend.failed and trend.value < 0.2, (label, trend.text)
+    assert not any("lr05" in r or "lr1" in r for r in sc.ranking), sc.ranking
+    html = (tmp_path / "r.html").read_text()
+    assert "bump trend over<br>the evaluation" in html and "Theil–Sen" in html
+    runs = {r["label"]: r for r in json.loads((tmp_path / "r.json").read_text())[
+        "scenarios"][0]["runs"]}
+    assert any(c["name"] == "bump trend" and c["failed"] for c in runs["lr1"]["health"])
+
+
+# --- P2: a training stopped by the safeguard -------------------------------------------
+
+def test_early_stop_may_fall_back_to_the_untrained_network():
+    times = np.arange(1, 31) * 2.0 - 1.0  # period centres, period 2 s
+    rising = np.linspace(0.5, 5.0, 30)  # worst from the first period on: untrained best
+    assert _early_stop({"train_period_bump": rising, "train_period_t": times}, 2.0, 30)[0] == 0
+    # a training stopped after 3 periods (too short to smooth): its raw minimum, or period
+    # 0 where it completed none
+    short = {"train_period_bump": np.array([0.4, 0.9, 3.0]), "train_period_t": times[:3]}
+    assert _early_stop(short, 2.0, 30, stopped=True)[0] == 0
+    assert _early_stop(short, 2.0, 30, stopped=False) is None
+    assert _early_stop({}, 2.0, 30, stopped=True)[0] == 0
+
+
+def test_a_training_stopped_by_the_safeguard_is_reported_and_flagged(s2, tmp_path):
+    d, out = s2
+    lr3 = out["lr3"].training
+    assert lr3["stopped"]["reason"].startswith("safeguard") and lr3["stopped"]["period"] >= 1
+    assert lr3["early_stop"]["periods"] == 0  # the untrained network was best
+    assert "untrained network (period 0) is kept" in lr3["early_stop"]["rule"]
+    rep = make_report([d / "rep"], tmp_path / "r.html")
+    by = {e.label: e for e in rep.scenarios[0].entries}
+    stop = next(c for c in by["lr3"].health if c.name == "training stopped")
+    assert stop.failed and f"(period {lr3['stopped']['period']} of 30)" in stop.text
+    html = (tmp_path / "r.html").read_text()
+    t = f"{lr3['stopped']['t']:.3f}"
+    assert f"training of 30 periods stopped at t = {t} s" in html
+    assert "trained 30 periods" not in html.split("lr3")[1].split("</tr>")[0]
+    r = CliRunner().invoke(main, ["report", str(d / "rep"), "-o", str(tmp_path / "c.html")])
+    assert r.exit_code == 0, r.output
+    assert f"training stopped at t = {t} s" in r.output
+
+
+# --- P3: saturation over the evaluated part ----------------------------------------------
+
+def test_saturation_is_judged_over_the_evaluated_part():
+    """late/z48: 4.95 % of the run but 9.9 % of the evaluated half passed the check."""
+    t = np.arange(0, 40, DT)
+    v_ref = 10 * np.sin(t)
+    sig = {"t": t, "v_ref": v_ref, "v_m": v_ref, "u": np.where(t > 38.0, 4.8, 0.0)}
+    (sat,) = [c for c in run_health(sig, {}, {}, 20.0) if c.name == "saturation"]
+    assert sat.value == pytest.approx(0.1, abs=1e-3) and sat.failed
+    assert "10.0 % of the evaluated part (5.0 % of the whole run" in sat.text
+
+
+# --- P4: marked factors on the console ---------------------------------------------------
+
+def test_console_factors_carry_their_marks(tmp_path):
+    """compensate and report print [flagged] after a flagged run's factor, and [baseline
+    flagged] after every factor against a flagged baseline (the stick that never moved)."""
+    cfg = make_config("run.duration=8", "controller.K=1e-4", "controller.anti_windup=0.001")
+    simulate(cfg).to_hdf5(tmp_path / "still.h5", created_utc=STAMP)
+    r = CliRunner().invoke(main, ["compensate", str(tmp_path / "still.h5"), "-o",
+                                  str(tmp_path / "rep"), "--compensator", "fixed",
+                                  "--compensator", "lugre4"])
+    assert r.exit_code == 0, r.output
+    lines = {ln.split()[0]: ln for ln in r.output.splitlines() if ln.strip()}
+    assert "[baseline flagged]" in lines["fixed"] and "[flagged]" in lines["none"]
+    r = CliRunner().invoke(main, ["report", str(tmp_path / "rep"), "-o",
+                                  str(tmp_path / "r.html")])
+    assert r.exit_code == 0, r.output
+    fixed = next(ln for ln in r.output.splitlines() if "] fixed" in ln)
+    assert "[baseline flagged]" in fixed
+
+
+# --- P5: duplicate labels; the figures' smaller items --------------------------------
+
+@pytest.fixture(scope="module")
+def dup_logs(tmp_path_factory):
+    """The same label three times (coulomb at three gains), none twice, and a run
+    stopped by the safeguard (fixed at 50 x the plant's Fc, as the reviewer's
+    coulomb-hi)."""
+    d = tmp_path_factory.mktemp("dup")
+    for sub, k in (("a", None), ("b", 0.003), ("c", 0.006)):
+        (d / sub).mkdir()
+        sets = ("run.duration=8",) + ((f"compensator.k={k}",) if k else ())
+        simulate(make_config(*sets, compensator="coulomb")).to_hdf5(
+            d / sub / "coulomb.h5", created_utc=STAMP)
+    for sub in ("a", "b"):
+        simulate(make_config("run.duration=8")).to_hdf5(d / sub / "none.h5",
+                                                         created_utc=STAMP)
+    simulate(make_config("run.duration=8", "compensator.Fc=0.05", compensator="fixed"),
+             label="fixed-hi").to_hdf5(d / "a" / "fixed-hi.h5", created_utc=STAMP)
+    return d
+
+
+def test_duplicate_labels_get_their_own_colours_and_line_styles(dup_logs, tmp_path):
+    from fcls_cli.report.data import COMPENSATOR_COLORS
+
+    d = dup_logs
+    rep = make_report([d / "a" / "none.h5", d / "a" / "coulomb.h5", d / "b" / "coulomb.h5",
+                       d / "c" / "coulomb.h5", d / "b" / "none.h5"], tmp_path / "r.html")
+    entries = rep.scenarios[0].entries
+    coulomb = [e for e in entries if e.compensator == "coulomb"]
+    nones = [e for e in entries if e.compensator == "none"]
+    assert len({e.label for e in coulomb}) == 3  # the legend names each
+    assert coulomb[0].color == COMPENSATOR_COLORS["coulomb"] and coulomb[0].linestyle == "-"
+    assert len({e.color for e in entries}) == len(entries)  # no two runs share a colour
+    assert len({str(e.linestyle) for e in coulomb}) == 3
+    assert nones[0].color == COMPENSATOR_COLORS["none"] and nones[1].color != nones[0].color
+
+
+def test_stopped_runs_are_named_under_the_factor_chart(dup_logs, monkeypatch):
+    from fcls_cli.report import figures
+
+    named = {}
+    real = figures._note
+
+    def spy(fig, runs, what="drawn in their own panels"):
+        named.setdefault(what, []).extend(e.label for e in runs)
+        return real(fig, runs, what)
+
+    monkeypatch.setattr(figures, "_note", spy)
+    rep = make_report([dup_logs / "a"], dup_logs / "stopped.html")
+    by = {e.label: e for e in rep.scenarios[0].entries}
+    assert by["fixed-hi"].diverged and by["fixed-hi"].factor is None
+    assert "fixed-hi" in named["no factor drawn"]
+
+
+def test_flagged_panel_titles_stay_inside_the_figure():
+    import matplotlib.pyplot as plt
+
+    from fcls_cli.health import Check
+    from fcls_cli.report.data import RunEntry
+    from fcls_cli.report.figures import _flag_title
+
+    e = RunEntry("lugre4-zero", "lugre4", "adaptive", "x.h5", "", "", "", "", 0, 0.0, [],
+                 None, {}, [], {})
+    e.health = [Check("saturation", 1.0, 0.05, True, "actuator saturated 100 % of the "
+                      "evaluated part " + "and a long reason " * 12)] * 3
+    fig, ax = plt.subplots(figsize=(8, 2))
+    _flag_title(ax, e)
+    fig.canvas.draw()
+    title = ax.get_title(loc="left")
+    box = ax._left_title.get_window_extent()
+    assert title.count("\n") == 2 and "see the health table" in title
+    assert box.x0 >= 0 and box.x1 <= fig.bbox.x1
+    plt.close(fig)
+
+
+def test_figures_dir_is_created_as_a_planned_output(dup_logs, tmp_path):
+    figs = tmp_path / "figs"
+    r = CliRunner().invoke(main, ["report", str(dup_logs / "a"), "-o", str(tmp_path / "r.html"),
+                                  "--figures", str(figs)])
+    assert r.exit_code == 0, r.output
+    assert (figs / "scenario1-zoom.png").is_file()
+    # where the writing fails the directory it created is removed again
+    from fcls_cli import outputs
+
+    gone = tmp_path / "gone"
+    with pytest.raises(RuntimeError), outputs.Transaction() as tx:
+        tx.make_dir(gone)
+        tx.stage_bytes(gone / "a.png", b"x")
+        raise RuntimeError("the report failed")
+    assert not gone.exists()
