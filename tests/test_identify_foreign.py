@@ -336,3 +336,19 @@ def test_ramps_of_a_joined_log_are_matched_in_every_run(tmp_path):
     assert "pooled over 3 runs" in doc["source"]["Fs_pos"], doc["source"]["Fs_pos"]
     for key in ("Fs_pos", "Fs_neg"):  # measured: +0.46 %, +0.36 %
         assert abs(_err(doc, key, getattr(t, key))) < 0.05, (key, _err(doc, key, getattr(t, key)))
+
+
+def test_the_same_log_twice_is_a_usage_error(tmp_path):
+    """The same data given twice would be pooled as two independent runs (smaller
+    standard errors); it is refused, exit 2, one line naming both files."""
+    import shutil
+
+    a = tmp_path / "a.h5"
+    shutil.copy("sample_data/ident_exp_torque.h5", a)
+    b = tmp_path / "b.h5"
+    shutil.copy(a, b)
+    r = CliRunner().invoke(main, ["identify", str(a), str(b), "-o", str(tmp_path / "p.toml")])
+    assert r.exit_code == 2, r.output
+    line = r.output.strip()
+    assert "\n" not in line and "a.h5" in line and "b.h5" in line and "the same data" in line
+    assert not (tmp_path / "p.toml").exists()

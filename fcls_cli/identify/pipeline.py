@@ -22,6 +22,7 @@ from fcls_cli.identify import openloop, pool, shooting, steps
 from fcls_cli.identify import sensors as sensmod
 from fcls_cli.identify.design import NOISE_TORQUE_FRACTION, noisy_tacho_gain
 from fcls_cli.identify.recognise import recognise
+from fcls_cli.outputs import shown
 from fcls_cli.references import EXPERIMENTS
 from fcls_cli.schema import by_name
 
@@ -36,6 +37,7 @@ SHOOT_GRID_OPEN = 21  # the open-loop slips' grid (x1.6 steps: the walk refines 
 SHOOT_HORIZON = 30  # samples simulated past each ramp's measured breakaway
 SHOOT_STEP, SHOOT_WALK = 1.47, 8  # exact search: step factor in vs, most steps walked
 SHOOT_CONTRAST = 0.15  # the minimum must lie this far below the error at vs x/÷ SHOOT_STEP
+VS_MAX_RSE = 1.0  # open-loop slips: vs is not identified when its standard error exceeds this
 OPEN_SHARE, OPEN_RESAMPLES = 0.95, 400  # open-loop slips: the minimum must stay lowest in
 # this share of the slips resampled with replacement
 STEP1_WINDOW = 50  # samples: step 1's integrated form where the velocity estimate is noisy
@@ -243,7 +245,13 @@ def load_experiments(paths, forced=None):
     """
     labels = _experiment_labels(paths, forced)
     out, inputs, notes = {}, [], []
+    seen = {}
     for path, given in zip(paths, labels, strict=True):
+        digest = logmod.sha256(path)
+        if digest in seen:  # pooled twice, a run would count as two independent ones
+            raise UsageError(f"{shown(path)}: the same data as {shown(seen[digest])} (sha256 "
+                             f"{digest[:12]}...): give each log once")
+        seen[digest] = str(path)
         log = logmod.read_log(path)
         log.require(("t", "u", "x_m", "v_m"), "by identification")
         runs = _runs_of(log)
@@ -270,7 +278,7 @@ def load_experiments(paths, forced=None):
                 notes.append(f"{label}: sensors {ex.sensors.describe()}")
             out.setdefault(ex.name, []).append(ex)
             names.append(ex.name)
-        inputs.append((str(path), ",".join(dict.fromkeys(names)), logmod.sha256(path)))
+        inputs.append((str(path), ",".join(dict.fromkeys(names)), digest))
     return out, inputs, notes
 
 
@@ -752,8 +760,38 @@ def identify(paths, experiment=None, assume=None, options=None):
                 src += (f"; standard error from the runs resampled ({se_runs:.2g}; the slips "
                         f"resampled: {float(se):.2g})")
                 se = se_runs
-        est3 = steps.Estimate("vs", vs, None if se is None else float(se), "rad/s", src)
         level = between_levels(wins, at(vs, fs)) if kind == "open" else None
+        if se is not None and level is not None:
+            # vs depends on the Stribeck rise Fs/Fc, whose two levels come from two
+            # experiments (Fs the ramps', Fc gross sliding's) whose runs' friction levels
+            # vary: move the ratio by its uncertainty and see where the minimum goes
+            n2 = len(dict.fromkeys(e.path for e, _ in shoot_rows()))
+            r = level["sd"] * math.sqrt(1.0 / max(n2, 1) + 1.0 / max(len(r1), 1))
+            moved = []
+            for sign in (1.0, -1.0):
+                c = [wins.aggregate(wins.errors(at(v, tuple((1.0 + sign * r) * x for x in f))))
+                     for v, f in zip(pts, fs_pts, strict=True)]
+                a2, a1, _ = np.polyfit(x3, c, 2)
+                moved.append(math.exp(-a1 / (2 * a2)) if a2 > 0 and np.all(np.isfinite(c))
+                             else None)
+            if None in moved:
+                se_ratio = math.inf
+            else:
+                se_ratio = abs(moved[0] - moved[1]) / 2.0
+            how_far = ("the minimum is lost" if None in moved else
+                       f"the minimum moves from {moved[1]:.3g} to {moved[0]:.3g} rad/s")
+            ratio_text = (f"Fs/Fc moved by its uncertainty between the experiments, ±{r:.2%} "
+                          f"(the runs' friction levels vary by sd {level['sd']:.2%}): {how_far}")
+            se = math.hypot(float(se), se_ratio)
+            if not se < VS_MAX_RSE * vs:
+                why = (f"vs from the slips depends on the ratio Fs/Fc more than the data pin "
+                       f"it: {ratio_text} (standard error {se / vs:.0%} of the minimum "
+                       f"{vs:.3g} rad/s, at most {VS_MAX_RSE:.0%})")
+                return steps.StepResult(3, "vs from low-velocity motion", "ran", estimates={
+                    "vs": steps.Estimate("vs", None, None, "rad/s", src, identified=False,
+                                         reason=why)}, diagnostics=diag), None
+            src += f"; {ratio_text}, in the standard error"
+        est3 = steps.Estimate("vs", vs, None if se is None else float(se), "rad/s", src)
         ramps_where = ", ".join(dict.fromkeys(e.path for e, _ in shoot_rows()))
         n_runs = len(dict.fromkeys(e.path for e, _ in shoot_rows()))
         which = (f"the first {SHOOT_RAMPS} breaking ramps'" if n_runs == 1 else
