@@ -24,9 +24,11 @@ compensator" statement. The checks and their thresholds (``HealthThresholds``):
 - **bump trend over the evaluation**: the robust (Theil-Sen) line through the
   evaluated reversals' bumps against time rises, from the first to the last evaluated
   reversal, by more than ``bump_trend`` (40 %) of their median (at least
-  ``TREND_MIN_REVERSALS`` evaluated reversals): the run is not in a steady state, for
-  example a learning compensator that goes on learning during the evaluation and
-  diverges there; its median bump is no result.
+  ``TREND_MIN_REVERSALS`` evaluated reversals), for a compensator that adapts or learns
+  (it has estimates or a training curve): the run is not in a steady state, for example
+  a learning compensator that goes on learning during the evaluation and diverges there;
+  its median bump is no result. A fixed compensator's bump (and no compensator's)
+  follows the plant and the reference, so it is not judged.
 - **training stopped**: a learning compensator's training run stopped early (the
   velocity safeguard): the period and the reason are given.
 - **stick never moved**: ``max |v|`` (the true velocity where logged, else ``v_m``)
@@ -342,7 +344,11 @@ def run_health(signals, traces, controller, t_eval, train_curve=None, events=(),
             out.append(Check("learning curve", ratio, th.upturn, ratio > th.upturn,
                              f"learning curve ends {ratio:.2f} x its minimum (period {k}) "
                              f"(limit {th.upturn:g} x)"))
-    if reversals is not None:
+    # only a compensator that adapts or learns during the evaluation can drift away
+    # there; a fixed one's (and no compensator's) bump follows the plant and reference
+    adapts = train_curve is not None or any(
+        name not in NOT_ESTIMATES and np.any(y) for name, y in traces.items())
+    if reversals is not None and adapts:
         tr = bump_trend(*reversals)
         if tr is not None:
             rel, rise, med = tr

@@ -51,9 +51,15 @@ def test_bump_trend_on_constructed_reversals():
     sig = {"t": np.arange(0, 40, DT)}
     sig["v_ref"] = 10 * np.sin(sig["t"])
     sig["v_m"] = sig["v_ref"]
-    checks = {c.name: c for c in run_health(sig, {}, {}, 20.0, reversals=(t, rising))}
+    adapting = {"theta1": np.full(len(sig["t"]), 2.0)}  # a compensator with an estimate
+    checks = {c.name: c for c in run_health(sig, adapting, {}, 20.0, reversals=(t, rising))}
     assert checks["bump trend"].failed and "rises by 2 rad/s" in checks["bump trend"].text
-    assert not any(c.failed for c in run_health(sig, {}, {}, 20.0, reversals=(t, steady)))
+    assert not any(c.failed for c in run_health(sig, adapting, {}, 20.0,
+                                                reversals=(t, steady)))
+    # a fixed compensator (no estimates, no training) is not judged: its bump follows the
+    # plant and the reference (make demo's rig replay: fixed rises 65 %)
+    assert "bump trend" not in {c.name for c in run_health(sig, {}, {}, 20.0,
+                                                           reversals=(t, rising))}
     assert HealthThresholds().bump_trend == 0.4
 
 
@@ -69,9 +75,8 @@ def test_learning_that_diverges_in_the_evaluation_is_flagged_and_never_best(s2, 
         trend = next(c for c in by[label].health if c.name == "bump trend")
         assert trend.failed and trend.value > 0.5, (label, trend.text)
         assert by[label].factor_marks == ["flagged"]
-    for label in ("none", "fixed"):
-        trend = next(c for c in by[label].health if c.name == "bump trend")
-        assert not trend.failed and trend.value < 0.2, (label, trend.text)
+    for label in ("none", "fixed"):  # neither adapts nor learns: not judged
+        assert not any(c.name == "bump trend" for c in by[label].health), label
     assert not any("lr05" in r or "lr1" in r for r in sc.ranking), sc.ranking
     html = (tmp_path / "r.html").read_text()
     assert "bump trend over<br>the evaluation" in html and "Theil–Sen" in html

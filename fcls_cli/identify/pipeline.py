@@ -247,12 +247,12 @@ def load_experiments(paths, forced=None):
     out, inputs, notes = {}, [], []
     seen = {}
     for path, given in zip(paths, labels, strict=True):
+        log = logmod.read_log(path)  # first: its errors name the file and the problem
         digest = logmod.sha256(path)
         if digest in seen:  # pooled twice, a run would count as two independent ones
             raise UsageError(f"{shown(path)}: the same data as {shown(seen[digest])} (sha256 "
                              f"{digest[:12]}...): give each log once")
         seen[digest] = str(path)
-        log = logmod.read_log(path)
         log.require(("t", "u", "x_m", "v_m"), "by identification")
         runs = _runs_of(log)
         names = []
