@@ -426,7 +426,8 @@ def session(force=None, note=None):
 
 
 class _GuardedFile:
-    """A binary file for h5py that never lets an OSError into HDF5.
+    """A binary file for h5py that never lets an OSError (or a closed file's ValueError)
+    into HDF5.
 
     The first failing write (full disk, I/O error) is remembered; from then on writes
     are accepted and dropped, so the HDF5 library finishes and closes normally (an
@@ -440,14 +441,21 @@ class _GuardedFile:
         self._pos = 0
         self._size = 0
 
+    def _fail(self, exc):
+        """Remember the first failure as an OSError (a closed file's ValueError too:
+        the file was closed under HDF5, by an interruption)."""
+        if not isinstance(exc, OSError):
+            exc = OSError(errno.EBADF, f"the file was closed ({exc})")
+        self.error = exc
+
     def write(self, data):
         n = len(memoryview(data).cast("B"))
         if self.error is None:
             try:
                 self._fh.seek(self._pos)
                 self._fh.write(data)
-            except OSError as exc:
-                self.error = exc
+            except (OSError, ValueError) as exc:  # ValueError: closed (interrupted)
+                self._fail(exc)
         self._pos += n
         self._size = max(self._size, self._pos)
         return n
@@ -460,8 +468,8 @@ class _GuardedFile:
         try:
             self._fh.seek(self._pos)
             data = self._fh.read(n)
-        except OSError as exc:
-            self.error = exc
+        except (OSError, ValueError) as exc:  # ValueError: closed (interrupted)
+            self._fail(exc)
             return b""
         self._pos += len(data)
         return data
@@ -488,8 +496,8 @@ class _GuardedFile:
         if self.error is None:
             try:
                 self._fh.truncate(size)
-            except OSError as exc:
-                self.error = exc
+            except (OSError, ValueError) as exc:  # ValueError: closed (interrupted)
+                self._fail(exc)
         self._size = size
         return size
 
@@ -497,8 +505,8 @@ class _GuardedFile:
         if self.error is None:
             try:
                 self._fh.flush()
-            except OSError as exc:
-                self.error = exc
+            except (OSError, ValueError) as exc:  # ValueError: closed (interrupted)
+                self._fail(exc)
 
     def seekable(self):
         return True

@@ -969,3 +969,23 @@ def test_hostile_tally(tmp_path):
     assert counts["cases"] >= 100, counts
     assert counts["unclean"] == 0 and counts["clean"] == counts["cases"], [
         c.record() for c in CASES if not c.clean]
+
+
+def test_guarded_file_closed_under_hdf5_never_raises(tmp_path):
+    """A file closed under HDF5 (an interruption closed it; HDF5's clean-up then calls
+    truncate) raises nothing into HDF5: the closed file's ValueError is remembered as an
+    OSError. Before, it escaped as "Exception ignored in h5py ... truncate of closed
+    file" on stderr (the slow SIGTERM test of a long simulate)."""
+    import errno
+
+    from fcls_cli.outputs import _GuardedFile
+
+    fh = open(tmp_path / "x.h5", "w+b")  # noqa: SIM115 (closed by hand below)
+    g = _GuardedFile(fh)
+    assert g.write(b"abc") == 3
+    fh.close()
+    g.truncate(2)
+    g.flush()
+    assert g.write(b"d") == 1
+    assert isinstance(g.error, OSError) and g.error.errno == errno.EBADF
+    assert g.error.strerror and "closed" in g.error.strerror
