@@ -9,10 +9,12 @@ place): an interrupted run always stops, and never leaves an output.
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import sys
 
 _requested = False
+_deferred = 0  # > 0 inside deferred(): a signal only sets the flag
 
 
 def check():
@@ -29,7 +31,27 @@ def requested():
 def _handler(signum, frame):
     global _requested
     _requested = True
+    if _deferred:  # inside HDF5's callbacks: raised at the end of deferred()
+        return
     raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def deferred():
+    """A block in which a signal is only recorded, and raised when the block ends.
+
+    HDF5 calls back into the Python file object it writes to; a KeyboardInterrupt raised
+    in such a callback corrupts the library's state (tracebacks, then a segmentation
+    fault). So every HDF5 write runs deferred; the interruption follows right after it.
+    """
+    global _deferred
+    _deferred += 1
+    try:
+        yield
+    finally:
+        _deferred -= 1
+    if not _deferred:
+        check()
 
 
 def install():

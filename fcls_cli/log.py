@@ -19,7 +19,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from fcls_cli import outputs
+from fcls_cli import interrupt, outputs
 from fcls_cli.errors import DataError, UsageError
 
 FORMAT = "fcls-log"
@@ -331,8 +331,8 @@ def _write_h5(log, fh, created_utc, target):
     """
     guard = outputs.guarded(fh)
     try:
-        with h5py.File(guard, "w", track_order=True) as f:
-            _fill_h5(f, log, created_utc)
+        with interrupt.deferred(), h5py.File(guard, "w", track_order=True) as f:
+            _fill_h5(f, log, created_utc)  # a signal here is raised after the file is closed
     except Exception:  # after a failed write HDF5 may fail in its own way: report the cause
         if guard.error is None:
             raise
@@ -377,10 +377,11 @@ class LogStream:
         if self._guard.error is not None:  # the disk is full: stop the run now
             raise OSError(self._guard.error.errno, self._guard.error.strerror)
         m = len(signals["t"])
-        for (group, name), ds in self._sets.items():
-            data = (signals if group == "signals" else traces)[name]
-            ds.resize((self.n + m,))
-            ds[self.n:self.n + m] = np.asarray(data, dtype=np.float64)
+        with interrupt.deferred():  # never a KeyboardInterrupt inside HDF5's callbacks
+            for (group, name), ds in self._sets.items():
+                data = (signals if group == "signals" else traces)[name]
+                ds.resize((self.n + m,))
+                ds[self.n:self.n + m] = np.asarray(data, dtype=np.float64)
         self.n += m
 
     def finish(self, events, state):
@@ -403,7 +404,8 @@ class LogStream:
 
     def __exit__(self, *exc):
         try:
-            self._f.close()
+            with interrupt.deferred():
+                self._f.close()
         except OSError:
             if self._guard.error is None and exc[0] is None:
                 raise

@@ -278,3 +278,25 @@ def test_signal_into_a_real_long_write(long_inputs, tmp_path, monkeypatch, name,
     monkeypatch.chdir(work)
     cli(*args)
     assert all((work / t).exists() for t in targets)
+
+
+def test_a_signal_inside_an_hdf5_write_is_raised_after_it(monkeypatch):
+    """Inside ``interrupt.deferred()`` (every HDF5 write) a signal only sets the flag; the
+    KeyboardInterrupt follows when the block ends. Raised inside HDF5's file callbacks it
+    crashed the library (a held-out trial: SIGTERM 3.6 s into `simulate --duration 600`,
+    while the log was written: exit 139 after 20-90 lines of h5py tracebacks)."""
+    import signal as _signal
+
+    from fcls_cli import interrupt
+
+    monkeypatch.setattr(interrupt, "_requested", False)  # restored after the test
+    reached = []
+    with pytest.raises(KeyboardInterrupt):
+        with interrupt.deferred():
+            with interrupt.deferred():  # nested: raised only when the outer block ends
+                interrupt._handler(_signal.SIGTERM, None)
+                reached.append("inner")
+            reached.append("outer")
+    assert reached == ["inner", "outer"]
+    with pytest.raises(KeyboardInterrupt):  # outside a deferred block: at once
+        interrupt._handler(_signal.SIGTERM, None)
