@@ -299,10 +299,12 @@ def plan(outputs, inputs=(), force=False, dirs=(), may_create_dirs=True):
     """
     targets = []
     for d in dirs:
+        if d is not None and os.fspath(d) == "":
+            raise UsageError("an output directory name is empty")
         if d is not None:
             check_output_dir(d, may_create_dirs)
     for out in outputs:
-        if out is None or out == "":
+        if out is None:  # an option not given (an empty name given is refused)
             continue
         path = check_output(out, force)
         for prev in targets:

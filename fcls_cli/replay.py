@@ -509,6 +509,10 @@ def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
     log, run_no, n_runs = select_run(full, run)
     explicit = bool(variants)
     variants = list(variants) if variants else default_variants()
+    taken = [v for v in variants if v.label == "none" and (v.name != "none" or v.overrides)]
+    if taken:  # the baseline's label: the PI-only replay would silently be this one
+        raise UsageError(f"--compensator {taken[0].label}={taken[0].name}: the label 'none' is "
+                         "the PI-only baseline's; choose another label")
     if not open_loop and "none" not in [v.label for v in variants]:
         variants.insert(0, Variant("none", "none", {}))
     labels = [v.label for v in variants]

@@ -989,3 +989,31 @@ def test_guarded_file_closed_under_hdf5_never_raises(tmp_path):
     assert g.write(b"d") == 1
     assert isinstance(g.error, OSError) and g.error.errno == errno.EBADF
     assert g.error.strerror and "closed" in g.error.strerror
+
+
+@pytest.mark.parametrize("args", [
+    ["simulate", "--duration", "0.5", "-o", ""],
+    ["identify", "LOG", "-o", ""],
+    ["report", "LOG", "-o", ""],
+])
+def test_an_empty_output_name_is_a_usage_error(tmp_path, monkeypatch, args):
+    """``-o ''`` (held-out trial): exit 2 with one line, before any work; it was an
+    internal error after the run (``PosixPath('.') has an empty name``)."""
+    monkeypatch.chdir(tmp_path)
+    shutil.copy(Path(__file__).parent.parent / "sample_data" / "ident_exp_torque.h5", "a.h5")
+    r = CliRunner().invoke(main, [a.replace("LOG", "a.h5") for a in args])
+    assert r.exit_code == 2, r.output
+    assert r.output.strip() == "fcls: error: an output name is empty", r.output
+    assert sorted(os.listdir(tmp_path)) == ["a.h5"]
+
+
+def test_the_baseline_label_cannot_be_taken(tmp_path):
+    """``--compensator none=coulomb`` (held-out trial): exit 2; it replaced the PI-only
+    baseline with the coulomb replay (``rep/none.h5`` was coulomb's), exit 0."""
+    log = tmp_path / "a.h5"
+    shutil.copy(Path(__file__).parent.parent / "sample_data" / "ident_exp_torque.h5", log)
+    r = CliRunner().invoke(main, ["compensate", str(log), "--compensator", "none=coulomb", "-o",
+                                  str(tmp_path / "rep")])
+    assert r.exit_code == 2, r.output
+    assert "the label 'none' is the PI-only baseline's" in r.output
+    assert not (tmp_path / "rep").exists()
