@@ -352,11 +352,19 @@ def run_health(signals, traces, controller, t_eval, train_curve=None, events=(),
         tr = bump_trend(*reversals)
         if tr is not None:
             rel, rise, med = tr
-            out.append(Check("bump trend", rel, th.bump_trend, rel > th.bump_trend,
+            times = np.asarray(reversals[0], float)
+            # a compensator that follows a drifting plant lags it: its bump grows with the
+            # friction's own change over the same reversals, which is allowed for
+            allow = drift_allowance(disturbances, duration, float(times.min()),
+                                    float(times.max()))
+            limit = th.bump_trend + allow
+            lim = f"limit +{100 * th.bump_trend:g} %" + (
+                f" + {100 * allow:.3g} % for the plant's drift" if allow else "")
+            out.append(Check("bump trend", rel, float(limit), rel > limit,
                              f"the bump {'rises' if rise >= 0 else 'falls'} by "
                              f"{abs(rise):.3g} rad/s over the evaluated reversals, "
                              f"{100 * rel:+.3g} % of their median {med:.3g} rad/s (robust "
-                             f"line; limit +{100 * th.bump_trend:g} %)"))
+                             f"line; {lim})"))
     v_ref = np.asarray(signals["v_ref"], float)
     # the true velocity where the log has it: a tacho's noise or offset is not motion
     name = "v" if "v" in signals else "v_m"

@@ -82,8 +82,10 @@ def test_installed_wheel_runs_the_workflow(wheel, tmp_path):
     env_dir = tmp_path / "env"
     run([sys.executable, "-m", "venv", "--without-pip", env_dir])
     py = env_dir / "bin" / "python"
+    # without PYTHONPATH: a checkout on it (its fcls.egg-info) reads as "already installed"
+    clean = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME")}
     run([sys.executable, "-m", "pip", "--python", py, "install", "-q", "--no-deps", "--no-index",
-         wheel])
+         wheel], env=clean)
     site = Path(run([py, "-c", "import sysconfig; print(sysconfig.get_path('purelib'))"],
                     cwd=tmp_path).stdout.strip())
     # A .pth line only appends a directory to sys.path: the .pth files in it (the checkout's

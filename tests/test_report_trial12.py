@@ -240,3 +240,25 @@ def test_figures_dir_is_created_as_a_planned_output(dup_logs, tmp_path):
         tx.stage_bytes(gone / "a.png", b"x")
         raise RuntimeError("the report failed")
     assert not gone.exists()
+
+
+def test_bump_trend_allows_for_the_plants_stated_drift():
+    """Under a stated drift the limit grows by the friction's own change over the same
+    reversals (an adaptive compensator lags a drifting plant: `make thesis`'s rig-like
+    lugre1 rises +44 % under its heating drift). A ramp of +30 % over 100 s, reversals
+    from 20 to 39.2 s: the level goes 1.060 -> 1.118, +5.2 % of the last."""
+    t = np.arange(20.0, 40.0, 0.8)
+    bumps = np.linspace(0.35, 0.55, len(t))  # +44 % of the median
+    sig = {"t": np.arange(0, 40, DT)}
+    sig["v_ref"] = 10 * np.sin(sig["t"])
+    sig["v_m"] = sig["v_ref"]
+    adapting = {"theta1": np.full(len(sig["t"]), 2.0)}
+    plain = {c.name: c for c in run_health(sig, adapting, {}, 20.0, reversals=(t, bumps))}
+    assert plain["bump trend"].failed
+    drift = {"drift": "ramp", "drift_amount": 0.3, "drift_tau": 100.0}
+    checks = {c.name: c for c in run_health(sig, adapting, {}, 20.0, reversals=(t, bumps),
+                                            disturbances=drift, duration=40.0)}
+    trend = checks["bump trend"]
+    lo, hi = 1 + 0.3 * t.min() / 100, 1 + 0.3 * t.max() / 100  # the ramp's levels
+    assert trend.threshold == pytest.approx(0.4 + (hi - lo) / hi, rel=1e-9)
+    assert not trend.failed and "for the plant's drift" in trend.text
