@@ -139,6 +139,17 @@ def _check_directory(parent, for_path):
                          "writable")
 
 
+def _lstat(path, name):
+    """``os.lstat(path)``, None where nothing is there; any other failure a one-line
+    UsageError naming ``name``."""
+    try:
+        return os.lstat(path)
+    except FileNotFoundError:
+        return None
+    except OSError as exc:
+        raise UsageError(f"{shown(name)}: {_os_reason(exc)}") from None
+
+
 def check_output(path, force):
     """Check one output file before any work; return it as a Path.
 
@@ -154,12 +165,7 @@ def check_output(path, force):
         raise UsageError(f"{shown(text)}: names a directory; give a file name")
     path = Path(text)
     parent = _parent(path)
-    try:
-        lst = os.lstat(path)
-    except FileNotFoundError:
-        lst = None
-    except OSError as exc:
-        raise UsageError(f"{shown(path)}: {_os_reason(exc)}") from None
+    lst = _lstat(path, path)
     if lst is not None:
         if stat.S_ISLNK(lst.st_mode):
             try:
@@ -737,12 +743,7 @@ class Transaction:
         seen = []
         for tmp, path in self.staged:
             name = self._names.get(tmp, path)
-            try:
-                lst = os.lstat(path)
-            except FileNotFoundError:
-                lst = None
-            except OSError as exc:
-                raise UsageError(f"{shown(name)}: {_os_reason(exc)}") from None
+            lst = _lstat(path, name)
             if lst is not None:
                 if not (stat.S_ISREG(lst.st_mode) or stat.S_ISLNK(lst.st_mode)):
                     raise UsageError(f"{shown(name)}: is {describe_mode(lst.st_mode)}, not a "

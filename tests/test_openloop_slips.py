@@ -73,18 +73,24 @@ def test_stiff_slip_against_an_independent_integrator():
     assert err(20) > 0.01, err(20)  # the simulator's default is not enough here
 
 
-def _experiments(tmp_path, truth, experiment, runs, seed, variation, **kw):
-    """Foreign runs of one experiment: exported, imported and conditioned."""
-    recs = F.rig_set(tmp_path / "csv", truth, F.Sensors(encoder_resolution=5e-6,
-                                                        tacho_noise=0.01),
-                     runs_per_experiment=runs, seed=seed, experiments=(experiment,),
-                     variation=variation, **{experiment: kw})
+def _imported(tmp_path, recs):
+    """``fcls import`` of each exported CSV with its mapping: the logs' paths."""
     logs = []
     for csv, mp, _, _ in recs:
         out = tmp_path / f"{csv.stem}.h5"
         r = CliRunner().invoke(main, ["import", str(csv), "--mapping", str(mp), "-o", str(out)])
         assert r.exit_code == 0, r.output
         logs.append(str(out))
+    return logs
+
+
+def _experiments(tmp_path, truth, experiment, runs, seed, variation, **kw):
+    """Foreign runs of one experiment: exported, imported and conditioned."""
+    recs = F.rig_set(tmp_path / "csv", truth, F.Sensors(encoder_resolution=5e-6,
+                                                        tacho_noise=0.01),
+                     runs_per_experiment=runs, seed=seed, experiments=(experiment,),
+                     variation=variation, **{experiment: kw})
+    logs = _imported(tmp_path, recs)
     exps, _, _ = pipeline.load_experiments(logs)
     return [e for es in exps.values() for e in es]
 
@@ -130,12 +136,7 @@ def test_vs_with_run_to_run_variation_and_an_odd_first_run(tmp_path):
                      variation=0.03, low_velocity={"shape": "triangle", "amplitude": 0.05,
                                                    "period": 6.0, "cycles": 1},
                      **rig.overrides)
-    logs = []
-    for csv, mp, _, _ in recs:
-        out = tmp_path / f"{csv.stem}.h5"
-        r = CliRunner().invoke(main, ["import", str(csv), "--mapping", str(mp), "-o", str(out)])
-        assert r.exit_code == 0, r.output
-        logs.append(str(out))
+    logs = _imported(tmp_path, recs)
     out = tmp_path / "p.toml"
     r = CliRunner().invoke(main, ["identify", *logs, "-o", str(out)])
     assert r.exit_code == 0, r.output
