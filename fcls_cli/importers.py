@@ -509,7 +509,8 @@ def _assemble(runs, rig, rate_source, cols, cal, experiment, title, mapping):
             signals[sig] = np.concatenate([r.signals[sig] for r in runs])
     files = [{"file": str(r.path), "sha256": r.sha256, "t0": r.t0} for r in runs]
     cfg = cfgmod.default_config()
-    for key in ("plant", "compensator", "sensors", "controller", "preset"):
+    for key in ("plant", "compensator", "sensors", "controller", "preset", "seed",
+                "safeguard", "disturbances"):
         cfg.pop(key, None)  # a rig's: stated or unknown, never a preset's default
     cfg["run"] = {"sample_rate_hz": rate, "duration": duration}
     for section in ("sensors", "plant", "controller"):

@@ -282,6 +282,7 @@ EXPERIMENTS = ("exp_torque", "torque_ramps", "cosine_position", "presliding")
 MIN_PERIOD_SAMPLES = 20  # a shorter "period" is noise, not motion
 MIN_PERIODS = 2  # whole periods a log must hold for its period to count
 MIN_CORRELATION = 0.5  # normalised autocorrelation at the period
+REPEAT_RATIO = 1.25  # every whole period's RMS within this factor of every other's
 
 
 def detect_period(v, dt, min_samples=MIN_PERIOD_SAMPLES, min_periods=MIN_PERIODS,
@@ -337,6 +338,17 @@ def detect_period(v, dt, min_samples=MIN_PERIOD_SAMPLES, min_periods=MIN_PERIODS
     if n < min_periods * lag:
         return None, (f"the log holds fewer than {min_periods} whole periods of v_ref "
                       f"({lag * dt:.4g} s)")
+    # a shape that recurs at other amplitudes (plateaus at 3, 6 and 12 rad/s) correlates
+    # with itself but does not repeat: a learning compensator would learn one period's
+    # friction and meet another's. So every whole period's RMS must be within
+    # REPEAT_RATIO of every other's (noise adds alike to each: it cannot fail this)
+    edges = np.round(np.arange(int(n // lag) + 1) * lag).astype(int)
+    rms = [float(np.sqrt(np.mean(x[a:b] ** 2))) for a, b in zip(edges[:-1], edges[1:], strict=True)
+           if b > a]
+    if len(rms) >= 2 and max(rms) > REPEAT_RATIO * min(rms):
+        return None, (f"v_ref does not repeat: its shape recurs every {lag * dt:.4g} s, but "
+                      f"the periods' RMS runs from {min(rms):.3g} to {max(rms):.3g} (at most "
+                      f"x{REPEAT_RATIO:g}); give --period S if it has one")
     return float(lag * dt), None
 
 

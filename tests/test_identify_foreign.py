@@ -107,6 +107,86 @@ def test_sensor_inference_on_foreign_sensors():
     assert sensors.infer_difference(xm, vm, 1e-3, q) is None
 
 
+def test_tacho_noise_not_inflated_by_gain_error_on_fast_sliding():
+    """A tacho 1.5 % fast with an offset, on sliding up to 20 rad/s: its noise is what is
+    left about a line, not about the encoder velocity (which the gain error alone puts
+    0.3 rad/s off). Before: 0.105 for a true 0.03 on a foreign gross-sliding log
+    (session-6 trial: 4.4 times); measured now 0.0304 (seed 4)."""
+    rng = np.random.default_rng(4)
+    t = np.arange(8000) * 1e-3
+    v = 20.0 * np.sin(2 * np.pi * 0.25 * t) ** 3
+    x = np.cumsum(v) * 1e-3
+    q = 2e-5
+    xm = np.round(x / q) * q
+    vm = 1.015 * v + 0.02 + 0.03 * rng.standard_normal(len(t))
+    ve = sensors.encoder_velocity(xm, 1e-3)
+    assert sensors.infer_noise(vm, ve, 0, q, 1e-3) == pytest.approx(0.03, rel=0.1)
+
+
+def test_fit_warnings_name_the_logs_the_plant_does_not_explain():
+    from fcls_cli.identify.pipeline import POOR_FIT, fit_warnings
+
+    fit = {"a.h5": {"nrmse_v": 0.2, "nrmse_x": 0.05, "experiment": "exp_torque"},
+           "b.h5": {"nrmse_v": 0.4, "nrmse_x": 57.0, "experiment": "torque_ramps"},
+           "c.h5": {"nrmse_v": "diverged", "nrmse_x": "diverged", "experiment": "presliding"},
+           "d.h5": {"nrmse_v": POOR_FIT, "experiment": "cosine_position"},
+           "e.h5": {"skipped": "J not identified"},
+           "f.h5": {"nrmse_v": 5.6, "nrmse_x": 0.3, "experiment": "torque_ramps"},  # noise
+           "g.h5": {"nrmse_v": 1.5, "nrmse_x": 0.3, "experiment": "exp_torque"},
+           "h.h5": {"nrmse_v": 1.5, "experiment": "cosine_position"}}  # closed loop: v
+    out = fit_warnings(fit)
+    assert len(out) == 4, out
+    assert "b.h5 (torque_ramps)" in out[0] and "nrmse_x 57" in out[0] and "nrmse_v" not in out[0]
+    assert "c.h5" in out[1] and "nrmse_x diverged" in out[1] and "nrmse_v" not in out[1]
+    assert "g.h5" in out[2] and "nrmse_v 1.5" in out[2] and "nrmse_x" not in out[2]
+    assert "h.h5" in out[3] and "nrmse_v 1.5" in out[3]
+
+
+@pytest.mark.parametrize("plant, needle", [
+    ({}, "give --assume vs=VALUE"),
+    ({"vs": 0.01}, "give a presliding log or --assume sigma0=VALUE"),
+])
+def test_peak_caveat_names_what_is_missing(plant, needle):
+    """Fs still the ramps' peak bound: the caveat says what the refinement lacked, and
+    never asks for --assume vs when vs is known (session-6 trial, --assume vs)."""
+    from fcls_cli.identify import steps
+    from fcls_cli.identify.pipeline import peak_caveat
+
+    r = IdentifyResult()
+    r.estimates = {k: Estimate(k, 3e-3, 1e-5, "N m", "s", caveat=steps.FS_PEAK_CAVEAT)
+                   for k in ("Fs", "Fs_pos")}
+    r.assumed.update(plant)
+    peak_caveat(r, have_sigma0=False)
+    for k in ("Fs", "Fs_pos"):
+        assert r.estimates[k].caveat.startswith(steps.FS_PEAK_BOUND)
+        assert needle in r.estimates[k].caveat
+        assert ("--assume vs" in r.estimates[k].caveat) == ("vs" not in plant)
+
+
+def test_pooled_directions_say_how_they_were_decided():
+    """A run's own "one value for both directions" is not quoted for the pool, whose
+    paired comparison decides; the pooled source says it is the first run's detail."""
+    from fcls_cli.identify.pipeline import Experiment, pool_runs
+    from fcls_cli.identify.steps import StepResult
+
+    results = []
+    for i, level in enumerate((1.0, 1.02, 0.98, 1.01)):
+        rows = [(0.0, 1.0, 3.3e-3 * level, 0.1), (1.0, -1.0, 3.0e-3 * level, 1.1)]
+        est = {"Fs": Estimate("Fs", 3.15e-3 * level, 2e-4, "N m",
+                              f"step 2: run{i} (torque_ramps), 2 ramps; one value for both "
+                              "directions (v > 0: 0.0033, v < 0: 0.003 N m: a difference)")}
+        e = Experiment("torque_ramps", f"run{i}", None, None, None, None, None, 1e-5)
+        results.append((e, StepResult(2, "Fs", "ran", estimates=est,
+                                      diagnostics={"ramps": rows, "band": 1e-4})))
+    out = pool_runs(2, "Fs", results)
+    assert "Fs_pos" in out.estimates and "Fs_neg" in out.estimates
+    for k in ("Fs", "Fs_pos", "Fs_neg"):
+        src = out.estimates[k].source
+        assert "one value for both directions" not in src, src
+        assert src.startswith("pooled over 4 runs") and "the first run's: step 2: run0" in src
+    assert "compared run by run over 4 runs" in out.estimates["Fs_pos"].source
+
+
 @pytest.mark.parametrize("experiment", F.EXPERIMENTS)
 def test_experiments_recognised_from_signals(experiment):
     """Each foreign profile is taken as its role's experiment, from u, v and x_m alone."""

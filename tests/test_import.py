@@ -128,6 +128,8 @@ tau_I = 0.01
     assert not set(unknown) & set(stated)
     assert "plant.substeps" not in unknown and "plant.Fc_pos" not in unknown
     assert "controller.anti_windup" not in cfg["controller"]  # no preset default
+    # nor the simulator's defaults: a rig's seed, safeguard and disturbances are unknown
+    assert not {"seed", "safeguard", "disturbances", "preset", "compensator"} & set(cfg)
 
 
 def test_rig_description_errors(tmp_path, mapping):

@@ -176,6 +176,19 @@ def test_the_period_of_a_noisy_tilted_v_ref():
     assert found is None and "fewer than 2" in why
 
 
+def test_a_shape_that_recurs_at_other_amplitudes_has_no_period():
+    """Plateaus at 3, 6 and 12 rad/s each way (a gross-sliding profile): the shape recurs
+    and correlates with itself (found before: "period 1.84 s", and lfffc "trained 20
+    periods" on it, session-7 held-out trial), but it does not repeat."""
+    t = np.arange(4000) * DT
+    shape = np.clip(4.0 * np.sin(2 * math.pi * t / 2.0), -1.0, 1.0)  # a trapezoid, 2 s
+    v = np.concatenate([a * shape for a in (3.0, 6.0, 12.0)])
+    found, why = detect_period(v, DT)
+    assert found is None and "does not repeat" in why and "every 2 s" in why, (found, why)
+    found, why = detect_period(np.concatenate([6.0 * shape] * 3), DT)  # the same, repeated
+    assert why is None and found == pytest.approx(2.0, rel=0.01)
+
+
 def test_the_period_of_a_noisy_rig_v_ref_through_compensate(files, tmp_path):
     out = tmp_path / "n"
     r = cli("compensate", files["noisy"], "--params", files["params"], "-o", out,

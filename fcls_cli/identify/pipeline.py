@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import math
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -37,6 +38,8 @@ SHOOT_GRID_OPEN = 21  # the open-loop slips' grid (x1.6 steps: the walk refines 
 SHOOT_HORIZON = 30  # samples simulated past each ramp's measured breakaway
 SHOOT_STEP, SHOOT_WALK = 1.47, 8  # exact search: step factor in vs, most steps walked
 SHOOT_CONTRAST = 0.15  # the minimum must lie this far below the error at vs x/÷ SHOOT_STEP
+SIGMA1_FACTOR = 2.0  # Fs's standard error: the match with sigma1 x/÷ this (zeta 0.5 to 2)
+VS_ALLOW = 2.0  # vs not singled out: the vs whose slip error is within this x the best ...
 VS_MAX_RSE = 1.0  # open-loop slips: vs is not identified when its standard error exceeds this
 OPEN_SHARE, OPEN_RESAMPLES = 0.95, 400  # open-loop slips: the minimum must stay lowest in
 # this share of the slips resampled with replacement
@@ -96,6 +99,7 @@ class IdentifyResult:
     warnings: list = field(default_factory=list)  # failed checks, outlier runs
     holdout: dict = field(default_factory=dict)  # name -> held-out-run check text
     between: dict = field(default_factory=dict)  # name -> between-experiments check text
+    stand_ins: dict = field(default_factory=dict)  # "vs" -> (best, lo, hi): not identified
     version: str = __version__
 
     def plant(self):
@@ -279,18 +283,48 @@ def load_experiments(paths, forced=None):
             out.setdefault(ex.name, []).append(ex)
             names.append(ex.name)
         inputs.append((str(path), ",".join(dict.fromkeys(names)), digest))
+    shared_resolution(out, notes)
     return out, inputs, notes
 
 
-def condition(name, path, log):
+def shared_resolution(exps, notes):
+    """A run whose encoder barely moved takes the resolution the other runs show.
+
+    The resolution is inferred from a run's own position increments; on a presliding
+    run that spans a count or none it cannot be (0.0, "ideal"), and step 4 would then
+    fit a slope to a constant instead of reporting sigma0 as not resolvable. All logs of
+    one identification come from one rig, so such a run is conditioned again with the
+    finest resolution inferred or stated on the others, and says so.
+    """
+    known = [e.resolution for es in exps.values() for e in es if e.resolution > 0]
+    if not known:
+        return
+    q = min(known)
+    for es in exps.values():
+        for i, e in enumerate(es):
+            if e.resolution > 0 or e.sensors.sources.get("encoder_resolution") != "inferred":
+                continue
+            again = condition(e.name, e.path, e.log, resolution=q)
+            again.how = e.how
+            es[i] = again
+            notes.append(f"{e.path}: its encoder moved too little to show its resolution: "
+                         f"{q:.3g} rad/count, as the other logs show")
+
+
+def condition(name, path, log, resolution=None):
     """One run's conditioned signals: smoothed x, v, a; torque centred on the samples.
 
     The sensors come from the log's rig description or config where stated, else from
     its signals (:func:`.sensors.describe`): the smoother weighs encoder and tacho by
     their variances, a delayed tacho is shifted back, and a velocity that is a
     differenced encoder carries no information of its own (the smoother ignores it).
+    ``resolution`` stands in for an encoder resolution the signals could not show
+    (:func:`shared_resolution`).
     """
     sens = sensmod.describe(log)
+    if resolution is not None and sens.resolution == 0:
+        sens.resolution = resolution
+        sens.sources["encoder_resolution"] = "inferred from the other logs"
     s = log.signals
     v_m = sensmod.aligned_velocity(s["v_m"], sens)
     x, v, a = steps.smooth_states(s["t"], s["x_m"], v_m, sens.x_var, sens.v_var)
@@ -357,6 +391,7 @@ def _direction_values(res):
 
 
 DIRECTIONAL = {"Fc": ("Fc_pos", "Fc_neg"), "Fs": ("Fs_pos", "Fs_neg")}
+_ONE_VALUE = re.compile(r"; one value for both directions \([^)]*\)")  # a run's own decision
 PAIRED_RUNS = 3  # runs with both directions from which the directions are compared run by run
 
 
@@ -387,10 +422,10 @@ def pool_runs(number, title, results, failures=()):
         pooled = pool.pool([pool.RunValue(e.path, x.value, x.std) for e, x in got])
         proto = got[0][1]
         missing = len(results) - len(got)
-        src = proto.source
+        src = _ONE_VALUE.sub("", proto.source)  # the pool decides the directions below
         extra = pooled.summary(proto.units)
-        if extra:
-            src = f"{src}; {extra}"
+        if extra:  # the details that follow the experiment's name are the first run's
+            src = f"{extra}; the first run's: {src}"
         if missing:
             src += f"; not identified in {missing} of {len(results)} runs"
         est[name] = steps.Estimate(name, pooled.value, pooled.se, proto.units, src,
@@ -423,12 +458,20 @@ def pool_runs(number, title, results, failures=()):
                 # variation that the two pools' standard errors carry
                 diff = float(np.mean(paired))
                 dse = float(np.std(paired, ddof=1)) / math.sqrt(len(paired))
+            how = (f"the directions compared run by run over {len(paired)} runs"
+                   if len(paired) >= PAIRED_RUNS else "the directions' pools compared")
             if abs(diff) > max(3 * dse, 0.02 * abs(est[base].value)):
                 for key, pv in ((kp, p_), (kn, n_)):
                     where = "v > 0" if key == kp else "v < 0"
                     est[key] = steps.Estimate(key, pv.value, pv.se, est[base].units,
-                                              f"{est[base].source} ({where})",
+                                              f"{est[base].source} ({where}; {how}: they "
+                                              f"differ by {diff:.4g}, se {dse:.2g})",
                                               caveat=est[base].caveat)
+            else:  # said, not silent: the two directions are one value here
+                est[base].source += (
+                    f"; one value for both directions ({how}: v > 0 {p_.value:.4g}, v < 0 "
+                    f"{n_.value:.4g} {est[base].units}, a difference of {diff:.4g} within "
+                    f"the larger of 3 se ({3 * dse:.2g}) and 2 %)")
     diag = dict(first.diagnostics)
     diag["runs"] = [(e.path, {k: x.value for k, x in r.estimates.items()}) for e, r in results]
     msg = "; ".join(failures)
@@ -506,6 +549,14 @@ def identify(paths, experiment=None, assume=None, options=None):
             return
         result.steps = [s for s in result.steps if s.step != step_result.step]
         result.steps.append(step_result)
+        for base, pair in DIRECTIONAL.items():
+            # a new value for both directions replaces an earlier step's per-direction
+            # values too: a [plant] never holds Fs from one pass and Fs_pos from another
+            if base in step_result.estimates and not any(k in step_result.estimates
+                                                         for k in pair):
+                for k in pair:
+                    if k not in assume:
+                        result.estimates.pop(k, None)
         for name, est in step_result.estimates.items():
             if name in assume:
                 continue
@@ -562,7 +613,7 @@ def identify(paths, experiment=None, assume=None, options=None):
     def sim_plant(s0):
         """The identified J, Fc, sigma2 with Km, ``s0`` and its damping-rule sigma1."""
         p = {k: val(k) for k in ("J", "Fc", "sigma2") if val(k) is not None}
-        p.update(Km=km, sigma0=s0, sigma1=max(damping_sigma1(s0), 0.0))
+        p.update(Km=km, sigma0=s0, sigma1=assume.get("sigma1", max(damping_sigma1(s0), 0.0)))
         # the simulator's own sub-steps on its own logs; on a rig's, sub-steps that resolve
         # this plant's presliding mode at the logs' sample time
         p["substeps"] = own_substeps or openloop.resolving_substeps(p.get("J"), s0, dt_log)
@@ -668,29 +719,36 @@ def identify(paths, experiment=None, assume=None, options=None):
         grid = np.geomspace(nodes[ok[0]], nodes[ok[-1]],
                             SHOOT_GRID if kind == "closed" else SHOOT_GRID_OPEN)
         cost = np.array([wins.cost(at(v, tuple(np.exp(fs_of(math.log(v)))))) for v in grid])
-        exact = {}
+        exact, fs_at = {}, {}  # log vs -> (slip error, Fs) at the current ratio; -> Fs
 
         def c_exact(log_vs):
             key = round(log_vs, 12)
             if key not in exact:
-                fs = fs_matched_at(math.exp(log_vs), plant)
+                if key not in fs_at:
+                    fs_at[key] = fs_matched_at(math.exp(log_vs), plant)
+                fs = fs_at[key]
                 exact[key] = (wins.cost(at(math.exp(log_vs), fs)) if fs else np.inf, fs)
             return exact[key][0]
 
         # the interpolated Fs(vs) only locates the basin: walk to it with the exact Fs
         step = math.log(SHOOT_STEP)
         lg_lo, lg_hi = math.log(grid[0]), math.log(grid[-1])
-        g = math.log(grid[int(np.argmin(cost))])
-        for _ in range(SHOOT_WALK):
-            left, mid, right = c_exact(g - step), c_exact(g), c_exact(g + step)
-            if mid <= min(left, right):
-                break
-            g = g - step if left < right else g + step
-            if not lg_lo <= g <= lg_hi:
-                break
-        left, right = c_exact(g - step), c_exact(g + step)
-        r = minimize_scalar(c_exact, bounds=(g - step, g + step), method="bounded",
-                            options={"xatol": 2e-3})
+
+        def search(g):
+            """Walk from ``g`` (log vs) to the basin, then Brent within one step of it."""
+            for _ in range(SHOOT_WALK):
+                left, mid, right = c_exact(g - step), c_exact(g), c_exact(g + step)
+                if mid <= min(left, right):
+                    break
+                g = g - step if left < right else g + step
+                if not lg_lo <= g <= lg_hi:
+                    break
+            left, right = c_exact(g - step), c_exact(g + step)
+            r = minimize_scalar(c_exact, bounds=(g - step, g + step), method="bounded",
+                                options={"xatol": 2e-3})
+            return g, r, left, right
+
+        g, r, left, right = search(math.log(grid[int(np.argmin(cost))]))
         vs, c_min = math.exp(r.x), float(r.fun)
         fs = exact[round(r.x, 12)][1]
         where = ", ".join(dict.fromkeys(e.path for e, *_ in getattr(wins, "items", [])))
@@ -727,9 +785,12 @@ def identify(paths, experiment=None, assume=None, options=None):
                    + test
                    + ("" if inside else f", at the edge of {grid[0]:.3g}..{grid[-1]:.3g} "
                       "rad/s") + ")")
+            shot2, allowed = unpinned(vs, fs, c_min, grid, cost, exact, plant) if inside else \
+                (None, None)
+            diag["vs_allowed"] = allowed
             return steps.StepResult(3, "vs from low-velocity motion", "ran", estimates={
                 "vs": steps.Estimate("vs", None, None, "rad/s", src, identified=False,
-                                     reason=why)}, diagnostics=diag), None
+                                     reason=why)}, diagnostics=diag), shot2
         # uncertainty: the slips resampled, the vertex of a parabola through three points
         h = 0.05  # open loop the timing error is rugged on that scale: the walk's steps
         if kind == "closed":
@@ -787,38 +848,103 @@ def identify(paths, experiment=None, assume=None, options=None):
                 why = (f"vs from the slips depends on the ratio Fs/Fc more than the data pin "
                        f"it: {ratio_text} (standard error {se / vs:.0%} of the minimum "
                        f"{vs:.3g} rad/s, at most {VS_MAX_RSE:.0%})")
+                shot2, diag["vs_allowed"] = unpinned(vs, fs, c_min, grid, cost, exact, plant)
                 return steps.StepResult(3, "vs from low-velocity motion", "ran", estimates={
                     "vs": steps.Estimate("vs", None, None, "rad/s", src, identified=False,
-                                         reason=why)}, diagnostics=diag), None
+                                         reason=why)}, diagnostics=diag), shot2
             src += f"; {ratio_text}, in the standard error"
         est3 = steps.Estimate("vs", vs, None if se is None else float(se), "rad/s", src)
-        ramps_where = ", ".join(dict.fromkeys(e.path for e, _ in shoot_rows()))
-        n_runs = len(dict.fromkeys(e.path for e, _ in shoot_rows()))
-        which = (f"the first {SHOOT_RAMPS} breaking ramps'" if n_runs == 1 else
-                 "the first breaking ramp's" + (" per direction" if per_direction_fs else ""))
-        src2 = (f"step 2: {ramps_where} (torque_ramps), {which} moments matched by simulation "
-                "at the step-3 vs" + (f", in each of {n_runs} runs (the median over the runs)"
-                                      if n_runs > 1 else ""))
-        step2_now = first2  # the first pass: its spread over the ramps, its diagnostics
-        est2 = {}
-        for i, key in enumerate(("Fs_pos", "Fs_neg") if per_direction_fs else ("Fs",)):
-            own = step2_now.estimates.get(key) or step2_now.estimates["Fs"]
-            f_se = own.std or 0.0  # its own spread over the ramps, and vs's through Fs(vs)
+        extra = []
+        for i in range(2 if per_direction_fs else 1):
+            f_se = 0.0  # vs's uncertainty through Fs(vs), the levels between experiments
             if se is not None:
                 slope = (fs_pts[2][i] - fs_pts[0][i]) / (pts[2] - pts[0])
                 f_se = math.hypot(f_se, slope * float(se))
             if level is not None:  # the low-velocity runs' friction level against the ramps'
                 f_se = math.hypot(f_se, level["tau"] * fs[i])
-            est2[key] = steps.Estimate(key, fs[i], f_se, "N m", src2)
-        if per_direction_fs:
-            f_se = math.hypot(est2["Fs_pos"].std, est2["Fs_neg"].std) / 2
-            est2["Fs"] = steps.Estimate("Fs", 0.5 * (fs[0] + fs[1]), f_se, "N m", src2)
+            extra.append(f_se)
         if level is not None:
             diag["between_levels"] = level
+        s1, s1_text = sigma1_spread(vs, plant, fs)
+        extra = [math.hypot(a, b) for a, b in zip(extra, s1, strict=True)]
         return (steps.StepResult(3, "vs from low-velocity motion", "ran",
                                  estimates={"vs": est3}, diagnostics=diag),
-                steps.StepResult(2, "Fs from breakaway", "ran", estimates=est2,
-                                 diagnostics=step2_now.diagnostics))
+                fs_step(fs, extra, "at the step-3 vs" + s1_text))
+
+    def sigma1_spread(vs, plant, fs):
+        """How far the matched Fs moves with sigma1 x/÷ ``SIGMA1_FACTOR`` (per direction).
+
+        sigma1 is the damping rule's (zeta = 1), not identified; the bristles' damping
+        sets how far a ramp creeps before it breaks away, so the Fs matched to the
+        breakaway moments depends on it (a held-out plant with sigma1 at 0.4 x the rule:
+        Fs +2.5 % and +3.6 %). Nothing when sigma1 is assumed. Returns the spreads and a
+        text for the source.
+        """
+        n_dir = 2 if per_direction_fs else 1
+        if "sigma1" in assume or not fs:
+            return [0.0] * n_dir, ""
+        got = []
+        for f in (1.0 / SIGMA1_FACTOR, SIGMA1_FACTOR):
+            q = dict(plant)
+            q["sigma1"] = plant["sigma1"] * f
+            m = fs_matched_at(vs, q)
+            if m:
+                got.append(m)
+        out = [max([abs(g[i] - fs[i]) for g in got] + [0.0]) for i in range(n_dir)]
+        return out, (f"; with sigma1 (the damping rule's, not identified) x/÷ "
+                     f"{SIGMA1_FACTOR:g} Fs moves by up to "
+                     + ", ".join(f"{x / f:.1%}" for x, f in zip(out, fs, strict=False))
+                     + ", in its standard error")
+
+    def fs_step(fs, extra, at_what, caveat=""):
+        """Step 2's result with ``fs`` (pos, neg) from the ramps' matched breakaway
+        moments; each standard error is the first pass's spread over the ramps with
+        ``extra`` (per direction) added in quadrature."""
+        ramps_where = ", ".join(dict.fromkeys(e.path for e, _ in shoot_rows()))
+        n_runs = len(dict.fromkeys(e.path for e, _ in shoot_rows()))
+        which = (f"the first {SHOOT_RAMPS} breaking ramps'" if n_runs == 1 else
+                 "the first breaking ramp's" + (" per direction" if per_direction_fs else ""))
+        src2 = (f"step 2: {ramps_where} (torque_ramps), {which} moments matched by simulation "
+                f"{at_what}" + (f", in each of {n_runs} runs (the median over the runs)"
+                                if n_runs > 1 else ""))
+        step2_now = first2  # the first pass: its spread over the ramps, its diagnostics
+        est2 = {}
+        for i, key in enumerate(("Fs_pos", "Fs_neg") if per_direction_fs else ("Fs",)):
+            own = step2_now.estimates.get(key) or step2_now.estimates["Fs"]
+            est2[key] = steps.Estimate(key, fs[i], math.hypot(own.std or 0.0, extra[i]),
+                                       "N m", src2, caveat=caveat)
+        if per_direction_fs:
+            f_se = math.hypot(est2["Fs_pos"].std, est2["Fs_neg"].std) / 2
+            est2["Fs"] = steps.Estimate("Fs", 0.5 * (fs[0] + fs[1]), f_se, "N m", src2,
+                                        caveat=caveat)
+        return steps.StepResult(2, "Fs from breakaway", "ran", estimates=est2,
+                                diagnostics=step2_now.diagnostics)
+
+    def unpinned(vs, fs, c_min, grid, cost, exact, plant):
+        """Fs where the slips do not single out vs: matched at their best vs, its standard
+        error widened by how far Fs(vs) moves over the vs they allow (slip error within
+        ``VS_ALLOW`` x the best). The ramps' breakaway moments set Fs nearly whatever vs
+        is (the session-7 held-out set: Fs_pos 4.306e-3 to 4.307e-3 N m over vs 0.0145 to
+        0.031 rad/s), so this is far closer than step 2's peak bound (14 to 17 % low
+        there). Returns the step-2 result and the allowed range (None if none)."""
+        if not fs:
+            return None, None
+        seen = [(v, c) for v, c in zip(grid, cost, strict=True)]
+        seen += [(math.exp(k), c) for k, (c, _f) in exact.items()]
+        ok = [v for v, c in seen if np.isfinite(c) and c <= VS_ALLOW * c_min]
+        lo, hi = min(ok + [vs]), max(ok + [vs])
+        ends = [f for f in (fs_matched_at(lo, plant), fs_matched_at(hi, plant)) if f]
+        extra = [max([abs(f[i] - fs[i]) for f in ends] + [0.0])
+                 for i in range(2 if per_direction_fs else 1)]
+        s1, s1_text = sigma1_spread(vs, plant, fs)
+        caveat = (f"matched at vs = {vs:.3g} rad/s, the slips' best, which they do not single "
+                  f"out; over the vs they allow ({lo:.3g} to {hi:.3g} rad/s: slip error "
+                  f"within {VS_ALLOW:g} x the best) Fs moves by up to "
+                  + ", ".join(f"{x / f:.1%}" for x, f in zip(extra, fs, strict=False))
+                  + ", in its standard error")
+        extra = [math.hypot(a, b) for a, b in zip(extra, s1, strict=True)]
+        return fs_step(fs, extra, f"at vs = {vs:.3g} rad/s (the slips' best)" + s1_text,
+                       caveat=caveat), (vs, lo, hi)
 
     def step3_on(ex, rng_):
         s = ex.log.signals
@@ -967,6 +1093,11 @@ def identify(paths, experiment=None, assume=None, options=None):
         elif shot3 is not None:  # neither way: both reasons
             before = result.not_identified.get("vs")
             keep(shot3)
+            if shot2 is not None:  # Fs matched at the slips' best vs all the same
+                keep(shot2)
+                allowed = shot3.diagnostics.get("vs_allowed")
+                if allowed:
+                    result.stand_ins["vs"] = allowed
             if before:
                 result.not_identified["vs"] = f"{before}; and {result.not_identified['vs']}"
         if why_not and "vs" in result.not_identified:
@@ -978,6 +1109,7 @@ def identify(paths, experiment=None, assume=None, options=None):
             result.not_identified["vs"] += gain_hint(r3[0], val("Fc"), val("Fs"), km)
     if have2 and "vs" in result.assumed and bristle_stiffness():
         keep(run2_matched())
+    peak_caveat(result, bristle_stiffness() is not None)
     if val("sigma0") is not None and val("J") is not None and "sigma1" not in assume:
         s1 = damping_sigma1(val("sigma0"))
         how = "assumed sigma0" if "sigma0" in assume else "identified sigma0"
@@ -1000,7 +1132,60 @@ def identify(paths, experiment=None, assume=None, options=None):
             "condition only: the thesis's own Table 3-1 plant fails it too; sigma1 is the "
             "damping rule's, not identified)")
     result.fit = validate(result, exps)
+    result.warnings.extend(fit_warnings(result.fit))
     return result
+
+
+POOR_FIT = 1.0  # [fit]: an NRMSE above this (the error exceeds the logged motion) is warned
+
+
+def fit_warnings(fit):
+    """One warning per log that the identified plant does not explain (``[fit]``).
+
+    ``nrmse_v`` is the velocity error over the logged velocity's RMS, ``nrmse_x`` the
+    position error over the logged position's range: above ``POOR_FIT`` the simulated
+    motion is further from the log than the log moved, so the plant (or its stand-ins)
+    does not describe that log; a diverged simulation is warned too. A log driven by its
+    logged torque is judged by ``nrmse_x`` (and by ``nrmse_v`` too on gross sliding):
+    on a log that hardly moves the velocity is mostly sensor noise.
+    """
+    out = []
+    for path, entry in fit.items():
+        # a log driven by its torque has both: the position error is the measure on one
+        # that hardly moves (ramps, presliding, slow tracking), where the velocity is
+        # mostly sensor noise; the velocity error counts on gross sliding
+        keys = ("nrmse_v",) if "nrmse_x" not in entry else (
+            ("nrmse_v", "nrmse_x") if entry.get("experiment") == "exp_torque" else ("nrmse_x",))
+        bad = [f"{k} {v if isinstance(v, str) else f'{v:.3g}'}"
+               for k in keys if k in entry
+               for v in [entry[k]] if isinstance(v, str) or v > POOR_FIT]
+        if bad:
+            out.append(f"[fit] {path} ({entry.get('experiment', '?')}): the identified plant "
+                       f"does not explain this log ({', '.join(bad)}; above {POOR_FIT:g} the "
+                       "error exceeds the logged motion)"
+                       + (f"; {entry['stand_ins']}" if entry.get("stand_ins") else ""))
+    return out
+
+
+def peak_caveat(result, have_sigma0):
+    """Say why an Fs that is still step 2's peak bound was not refined by simulation.
+
+    The refinement needs vs (identified or ``--assume vs``) and sigma0 (identified, its
+    step-4 bound, or assumed); the caveat names what is missing, never "give --assume vs"
+    to a user who gave it.
+    """
+    plant = result.plant()
+    if "vs" not in plant:
+        need = "vs is not identified: give --assume vs=VALUE"
+    elif not have_sigma0:
+        need = ("sigma0 is neither identified nor bounded: give a presliding log or "
+                "--assume sigma0=VALUE")
+    else:
+        need = "the ramps' breakaway moments could not be matched by simulation"
+    for k in ("Fs", "Fs_pos", "Fs_neg"):
+        est = result.estimates.get(k)
+        if est is not None and est.caveat and est.caveat.startswith(steps.FS_PEAK_BOUND):
+            est.caveat = f"{steps.FS_PEAK_BOUND} ({need})"
 
 
 def physical_filter(result):
@@ -1157,6 +1342,11 @@ def fit_plant(result):
     if core:
         return f"{', '.join(core)} not identified: no plant to simulate", ""
     said = []
+    best = result.stand_ins.get("vs")
+    if "vs" not in p and "Fs" in p and best:  # Fs was matched at the slips' best vs
+        p["vs"] = best[0]
+        said.append(f"vs = {best[0]:.3g} rad/s (the slips' best, not singled out; the "
+                    "identified Fs was matched at it)")
     if "vs" not in p or "Fs" not in p:
         for d in ("", "_pos", "_neg"):
             if "Fc" + d in p:

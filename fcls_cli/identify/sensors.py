@@ -10,7 +10,8 @@ said so:
 - tacho quantisation: the velocity values lie on a grid;
 - tacho delay: the lag that best aligns ``v_m`` with the encoder's own velocity (the
   central difference ``(x_m[k+1] - x_m[k-1]) / (2 dt)``), where it beats no lag clearly;
-- tacho noise: the robust spread (1.4826 MAD) of ``v_m`` about that velocity, less the
+- tacho noise: the robust spread (1.4826 MAD) of ``v_m`` about a line through that
+  velocity (the tacho's gain error and offset fitted, they are not noise), less the
   central difference's own quantisation variance ``q^2 / (24 dt^2)`` — not the spread
   of sample-to-sample differences, which include the true acceleration.
 """
@@ -172,7 +173,20 @@ def infer_noise(v_m, v_enc, delay, resolution=0.0, dt=1e-3):
     """
     v, ve = np.asarray(v_m, float), np.asarray(v_enc, float)
     m = len(v) - delay
-    r = v[delay:delay + m] - ve[:m]
+    y, x = v[delay:delay + m], ve[:m]
+    # a tacho's gain error and offset are not noise: on fast sliding a gain 1.5 % off is
+    # 0.3 rad/s at 20 rad/s (a tacho noise of 0.03 came out 4.4 times too large). So the
+    # spread is about v_m = a v_enc + b, fitted by least squares and refitted without
+    # the samples beyond 5 robust sd (the encoder's own velocity jumps a count at a time)
+    keep = np.ones(m, bool)
+    r = y - x
+    for _ in range(2):
+        if keep.sum() < 3 or np.ptp(x[keep]) == 0:
+            break
+        a, b = np.polyfit(x[keep], y[keep], 1)
+        r = y - (a * x + b)
+        mad = float(np.median(np.abs(r - np.median(r))))
+        keep = np.abs(r - np.median(r)) <= 5.0 * 1.4826 * mad if mad > 0 else keep
     r = r - np.median(r)
     robust = float(1.4826 * np.median(np.abs(r)))
     own = resolution * resolution / (24.0 * dt * dt)

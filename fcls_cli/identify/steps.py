@@ -19,9 +19,12 @@ from scipy.signal import lfilter
 
 BLOCK_S = 0.5
 BOOTSTRAP = 100
-FS_PEAK_CAVEAT = ("a lower bound: the peak friction before breakaway, which under a ramp lies "
-                  "below Fs (LuGre creeps; measured down to 0.54 Fs); it is refined by "
-                  "simulation only when vs is known (give --assume vs=VALUE)")
+FS_PEAK_BOUND = ("not refined: the peak friction before the detected breakaway, under a ramp "
+                 "a lower bound (LuGre creeps; measured down to 0.54 Fs) unless the "
+                 "breakaway is detected late (a coarse encoder, a wide rest band), which "
+                 "moves it up; it is refined by simulation only when vs and sigma0 (or its "
+                 "step-4 bound) are known")
+FS_PEAK_CAVEAT = FS_PEAK_BOUND + " (give --assume vs=VALUE)"
 
 
 @dataclass
@@ -481,7 +484,8 @@ def _fs_estimates(all_fs, per_dir, src, rows, band):
             est["Fs_neg"] = Estimate("Fs_neg", fn, sn, "N m", src + " (v < 0)")
         else:  # said, not silent: the two directions are one value here
             est["Fs"].source += (f"; one value for both directions (v > 0: {fp:.4g}, v < 0: "
-                                 f"{fn:.4g} N m differ by less than 3 standard errors or 2 %)")
+                                 f"{fn:.4g} N m: a difference within the larger of 3 "
+                                 "standard errors and 2 %)")
     return StepResult(2, "Fs from breakaway", "ran", estimates=est,
                       diagnostics={"ramps": rows, "band": band})
 
@@ -577,6 +581,16 @@ def step4(t, u, x_m, a, km, J, resolution, Fs=None, min_counts=5, rng=None, sour
     """
     rng = rng or np.random.default_rng(0)
     span = float(np.ptp(x_m))
+    if span == 0:  # whatever the encoder's resolution: nothing to fit a slope to
+        # the bristles held the whole torque within a count: sigma0 >= ptp(F) / count
+        rough = (float(np.ptp(km * u - J * a)) / resolution if resolution > 0 and J
+                 else None)
+        return StepResult(4, "sigma0 from presliding", "ran", estimates={
+            "sigma0": Estimate("sigma0", None, None, "N m/rad", f"step 4: {source}",
+                               identified=False, reason="the encoder did not move in this "
+                               "presliding run (span 0): the bristles' deflection is below "
+                               "one count")},
+            diagnostics={"span": span, "resolution": resolution, "rough_sigma0": rough})
     # counts on the encoder's grid: 5 counts of 2e-5 rad may come out as 9.99999e-5 rad
     if resolution > 0 and round(span / resolution, 6) < min_counts:
         counts = span / resolution
