@@ -290,6 +290,9 @@ def simulate(v, preset, sets, config_file, params_file, seed, reference, duratio
     """Simulate the stick under the 1 kHz PI loop and write a log."""
     from fcls_cli import runner
 
+    validate.nonempty(("--preset", preset, "name"), ("--reference", reference, "name"),
+                      ("--compensator", compensator, "name"), ("--config", config_file, "file"),
+                      ("--params", params_file, "file"), ("--set", sets, "value"))
     cfg = runner.build_config(preset, reference, duration, sets, config_file, params_file, seed,
                               compensator)
     n = int(round(cfg["run"]["duration"] * cfg["run"]["sample_rate_hz"]))
@@ -361,6 +364,9 @@ def compensate(v, log, out_dir, specs, params_file, sets, train_periods, weights
     """
     from fcls_cli import replay
 
+    validate.nonempty(("LOG", log, "input"), ("-o", out_dir, "dir"),
+                      ("--compensator", specs, "name"), ("--params", params_file, "file"),
+                      ("--set", sets, "value"), ("--weights", weights, "file"))
     validate.compensate_options(train_periods, period, run)
     variants = [replay.parse_variant(s) for s in specs] or None
     periods = replay.DEFAULT_TRAIN_PERIODS if train_periods is None else train_periods
@@ -442,6 +448,7 @@ def report(v, logs, out, json_path, csv_path, baseline, title, thesis, pre, post
     from fcls_cli.metrics import MetricOptions
     from fcls_cli.report import make_report
 
+    validate.nonempty(("LOGS", logs, "input"), ("--baseline", baseline, "name"))
     validate.report_options(pre, post, stuck_threshold, warmup, ci_level,
                             **({"resamples": resamples} if resamples else {}))
     options = MetricOptions(pre=pre, post=post, stuck_threshold=stuck_threshold, warmup=warmup,
@@ -506,6 +513,7 @@ def identify(v, logs, out, report_path, experiments, assumptions, v_min, forgett
     from fcls_cli.identify import run as idrun
 
     command = " ".join(["fcls", *sys.argv[1:]]) if sys.argv else "fcls identify"
+    validate.nonempty(("LOGS", logs, "input"), ("--experiment", experiments, "name"))
     validate.identify_options(v_min, forgetting, zeta, assumptions)
     with _outputs(v, force):
         outputs.plan([out, report_path], logs, force)
@@ -573,6 +581,10 @@ def import_(v, files, out, columns, mapping, calibration, sets, rate, experiment
     """
     from fcls_cli import importers
 
+    validate.nonempty(("FILES", files, "input"), ("-o", out, "file"),
+                      ("--columns", columns, "value"), ("--mapping", mapping, "file"),
+                      ("--calibration", calibration, "value"), ("--set", sets, "value"),
+                      ("--experiment", experiment, "name"))
     with _outputs(v, force):
         written = importers.import_files(
             files, out, importers.parse_columns(columns) if columns else None,
@@ -633,10 +645,11 @@ def sweep(v, spec_file, study, compensators, grid, ranges, random_n, plants, par
     from fcls_cli.sweep import run as sweeprun
     from fcls_cli.sweep.spec import load_spec
 
-    if workers is not None and workers < 1:
-        raise CommandError("--workers must be >= 1", 2)
-    if workers is not None and scheduler:
-        raise CommandError("--workers and --scheduler: give one (Dask's workers are its own)", 2)
+    validate.nonempty(("SPEC_FILE", spec_file, "input"), ("-o", study, "dir"),
+                      ("--compensator", compensators, "name"), ("--grid", grid, "value"),
+                      ("--range", ranges, "value"), ("--params", params_file, "file"),
+                      ("--set", sets, "value"), ("--scheduler", scheduler, "name"))
+    validate.sweep_workers(workers, scheduler)
     spec = load_spec(spec_file, grid, ranges, random_n, plants, params_file, compensators, seed,
                      sets, quantile)
     with _outputs(v, force):
@@ -662,6 +675,7 @@ def info(v, log, as_json):
     """
     from fcls_cli import log as logmod
 
+    validate.nonempty(("LOG", log, "input"))
     s = logmod.summary(logmod.read_log(log))
     if as_json:
         _echo(json.dumps(s, indent=2, sort_keys=True, default=str))

@@ -172,26 +172,37 @@ class ConfigBuilder:
         self._ref_values = {}
         self._comp_values = {}
         self._explicit = set()  # (section, key) set by a file or --set
+        # reference / compensator keys whose value came from a TOML file (typed: never
+        # converted from a string), as against --set text
+        self._typed = {"reference": {}, "compensator": {}}  # key -> the file
         for section in ("plant", "controller"):
             self.cfg[section].update(PRESETS[preset][section])
 
     def update(self, mapping, where):
-        """Merge a nested mapping (a TOML document) of sections."""
+        """Merge a nested mapping (a TOML document) of sections; its values are typed
+        (a string is refused where a number or boolean is needed)."""
         for section, values in mapping.items():
             if section == "seed":
                 self.seed(values)
                 continue
             if not isinstance(values, dict):
                 raise UsageError(f"{where}: [{section}] must be a table")
-            self._merge(section, values, where)
+            self._merge(section, values, where, typed=True)
 
-    def _merge(self, section, values, where=None):
+    def _merge(self, section, values, where=None, typed=False):
+        if section in self._typed:
+            for key in values:
+                if typed:
+                    self._typed[section][key] = where
+                else:
+                    self._typed[section].pop(key, None)
         if section == "reference":
             self._ref_values.update(values)
         elif section == "compensator":
             self._comp_values.update(values)
         elif section in SECTIONS:
-            apply_values(section, self.cfg[section], values, SECTIONS[section], where)
+            apply_values(section, self.cfg[section], values, SECTIONS[section], where,
+                         typed=typed)
             self._explicit.update((section, k) for k in values)
         else:
             msg = f"unknown section [{section}]; valid sections: " + ", ".join(
@@ -266,10 +277,10 @@ class ConfigBuilder:
         cfg = copy.deepcopy(self.cfg)
         cfg["reference"] = build_section_named(
             "reference", self._ref_values, cfg["reference"]["name"], REFERENCES,
-            lambda r: r.params)
+            lambda r: r.params, typed=self._typed["reference"])
         cfg["compensator"] = build_section_named(
             "compensator", self._comp_values, cfg["compensator"]["name"], COMPENSATORS,
-            lambda c: c.params)
+            lambda c: c.params, typed=self._typed["compensator"])
         for key, value in REFERENCES[cfg["reference"]["name"]].controller_defaults.items():
             if ("controller", key) not in self._explicit:
                 cfg["controller"][key] = value
@@ -280,8 +291,12 @@ class ConfigBuilder:
         return cfg
 
 
-def build_section_named(section, values, default_name, registry, params_of):
-    """Validate a section whose keys depend on its ``name`` (reference, compensator)."""
+def build_section_named(section, values, default_name, registry, params_of, typed=None):
+    """Validate a section whose keys depend on its ``name`` (reference, compensator).
+
+    ``typed``: ``{key: file}`` of the values that came from a TOML file (see
+    :func:`fcls_cli.schema.apply_values`).
+    """
     name = values.get("name", default_name)
     if not isinstance(name, str):
         raise UsageError(f"{section}.name must be text, got {shown(name)}; valid: "
@@ -298,7 +313,7 @@ def build_section_named(section, values, default_name, registry, params_of):
             if not params:
                 raise UsageError(f"unknown key {section}.{key}: {section} {name!r} has no keys")
             raise unknown_key_error(section, key, params)
-    apply_values(section, out, rest, params)
+    apply_values(section, out, rest, params, typed=typed or False)
     return out
 
 

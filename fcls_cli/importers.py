@@ -40,6 +40,7 @@ from fcls_cli.errors import DataError, UsageError
 from fcls_cli.log import SIGNAL_UNITS, Log
 from fcls_cli.references import EXPERIMENTS
 from fcls_cli.schema import by_name, unknown_key_error
+from fcls_cli.schema import shown as _repr
 
 IMPORTABLE = ("t", "x_m", "v_m", "u", "v_ref", "u_fb", "u_comp", "x_ref", "a_ref", "force")
 NEEDED = ("x_m", "v_m", "u")
@@ -125,8 +126,9 @@ def parse_sets(items):
     return out
 
 
-def rig_values(section, values, where):
-    """Validate raw rig values of one section with the run configuration's schema."""
+def rig_values(section, values, where, typed=False):
+    """Validate raw rig values of one section with the run configuration's schema
+    (``typed``: from the mapping's TOML, where a string is no number)."""
     params = cfgmod.SECTIONS[section]
     schema = by_name(params)
     out = {}
@@ -134,7 +136,7 @@ def rig_values(section, values, where):
         if key not in schema:
             raise UsageError(f"{where}: {unknown_key_error(section, key, params)}")
         label = f"{where}: {section}.{key}"
-        value = schema[key].parse(raw, label)
+        value = schema[key].parse(raw, label, typed=typed)
         if isinstance(value, float) and not math.isfinite(value):
             raise UsageError(f"{label}: must be finite, got {value!r}")
         out[key] = value
@@ -192,6 +194,20 @@ def _number(value, where):
     return float(value)
 
 
+def _delimiter(value, where):
+    """``[import] delimiter``: one character that cannot be part of a number or a line
+    end (the text reader splits on exactly one character)."""
+    if not isinstance(value, str) or not value:
+        raise UsageError(f"{where}: must be a non-empty string, got {_repr(value)}")
+    if len(value) != 1:
+        raise UsageError(f"{where}: must be one character, got {_repr(value)} "
+                         f"({len(value)} characters)")
+    if value in "\r\n#" or value in "0123456789.+-eE":
+        raise UsageError(f"{where}: {value!r} cannot be a delimiter (a line end, the comment "
+                         "mark # or a character of a number)")
+    return value
+
+
 def _signal(sig, where):
     if sig not in IMPORTABLE:
         raise UsageError(f"{where}: unknown signal {sig!r}; importable: {', '.join(IMPORTABLE)}")
@@ -240,13 +256,11 @@ def load_mapping(path):
             if not rate > 0:
                 raise UsageError(f"{where}: must be > 0, got {rate:g}")
             m.options[key] = rate
-        elif not isinstance(value, str) or not value:
-            raise UsageError(f"{where}: must be a non-empty string, got {value!r}")
         else:
-            m.options[key] = value
+            m.options[key] = _delimiter(value, where)
     for section in RIG_SECTIONS:
         if section in doc:
-            m.rig[section] = rig_values(section, doc[section], str(path))
+            m.rig[section] = rig_values(section, doc[section], str(path), typed=True)
     legacy = m.options.get("rate_hz")
     stated = m.rig.get("run", {}).get("sample_rate_hz")
     if legacy is not None and stated is not None and legacy != stated:
@@ -540,6 +554,8 @@ def _targets(paths, out, force, inputs=()):
     the other ``inputs`` (the mapping file).
     """
     text = os.fspath(out)
+    if not text:  # Path("") is the current directory
+        raise UsageError("an output name is empty")
     out = Path(out)
     if out.is_dir() or text.endswith(("/", os.sep)):
         outputs.check_output_dir(out)

@@ -15,16 +15,24 @@ import sys
 
 _requested = False
 _deferred = 0  # > 0 inside deferred(): a signal only sets the flag
+# Signals that interrupt a command cleanly (exit 1, "Aborted!", no output, no temporary
+# file): Ctrl-C, kill, a closed terminal (SIGHUP) and Ctrl-\ (SIGQUIT, which would
+# otherwise end the process at once and leave its temporary file behind).
+SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP", "SIGQUIT")
+                if hasattr(signal, name))
+# Of these, the ones left ignored where the process starts with them ignored (``nohup``
+# ignores SIGHUP; a shell ignores SIGQUIT for a background job).
+_KEEP_IGNORED = {getattr(signal, name) for name in ("SIGHUP", "SIGQUIT") if hasattr(signal, name)}
 
 
 def check():
-    """Raise KeyboardInterrupt if SIGINT or SIGTERM has arrived."""
+    """Raise KeyboardInterrupt if one of :data:`SIGNALS` has arrived."""
     if _requested:
         raise KeyboardInterrupt
 
 
 def requested():
-    """True once SIGINT or SIGTERM has arrived."""
+    """True once one of :data:`SIGNALS` has arrived."""
     return _requested
 
 
@@ -55,14 +63,17 @@ def deferred():
 
 
 def install():
-    """Route SIGINT and SIGTERM through the flag (the command line calls this).
+    """Route :data:`SIGNALS` (SIGINT, SIGTERM, SIGHUP, SIGQUIT) through the flag (the
+    command line calls this); SIGHUP and SIGQUIT stay ignored where they were (``nohup``).
 
     Where the KeyboardInterrupt is swallowed (raised inside a finaliser or weakref
     callback), Python would print "Exception ignored ... Traceback"; the flag
     carries the interruption, so that report is silenced, and only that one.
     """
-    signal.signal(signal.SIGINT, _handler)
-    signal.signal(signal.SIGTERM, _handler)
+    for sig in SIGNALS:
+        if sig in _KEEP_IGNORED and signal.getsignal(sig) == signal.SIG_IGN:
+            continue
+        signal.signal(sig, _handler)
     previous = sys.unraisablehook
 
     def hook(unraisable):

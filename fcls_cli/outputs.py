@@ -196,8 +196,11 @@ def check_name_length(path, directory):
 
 
 def check_output_dir(path, may_create=True):
-    """Check a directory that outputs go into (existing, or absent with a writable parent)."""
+    """Check a directory that outputs go into (existing, or absent with a writable parent);
+    an empty name is refused (it is not the current directory)."""
     text = os.fspath(path)
+    if not text:
+        raise UsageError("an output directory name is empty")
     path = Path(text)
     try:
         st = os.stat(path)
@@ -605,8 +608,9 @@ def _backup(path):
 
 @contextlib.contextmanager
 def _signals_held():
-    """SIGINT and SIGTERM held back (delivered on leaving): a rollback is not cut short."""
-    sigs = {signal.SIGINT, signal.SIGTERM}
+    """The interrupting signals (:data:`fcls_cli.interrupt.SIGNALS`) held back (delivered
+    on leaving): a rollback is not cut short."""
+    sigs = set(interrupt.SIGNALS)
     try:
         old = signal.pthread_sigmask(signal.SIG_BLOCK, sigs)
     except (AttributeError, OSError, ValueError):

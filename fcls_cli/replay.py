@@ -525,8 +525,8 @@ def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
         raise UsageError("--train-periods must be >= 0")
     if train_drift not in TRAIN_DRIFT:
         raise UsageError(f"--train-drift {train_drift!r}: choose one of {', '.join(TRAIN_DRIFT)}")
+    outputs.check_output_dir(out_dir)  # before Path(): an empty name is not "."
     out_dir = Path(out_dir)
-    outputs.check_output_dir(out_dir)
     targets = {v.label: out_dir / f"{v.label}.h5" for v in variants}
     if out_dir.is_dir():
         outputs.plan(targets.values(), [log_path, params_file, weights], force, [out_dir])

@@ -16,6 +16,9 @@ from fcls_cli.errors import UsageError
 
 _TRUE = {"1", "true", "yes", "on"}
 _FALSE = {"0", "false", "no", "off"}
+# what a typed value (TOML) of each kind must be, for messages
+_KIND_NAMES = {float: "a number", int: "an integer", bool: "a boolean (true or false)",
+               str: "text"}
 
 
 @dataclass(frozen=True)
@@ -59,9 +62,27 @@ class Param:
     optional: bool = False
     finite: bool = True
 
-    def parse(self, raw, where):
-        """Convert ``raw`` (a string from ``--set`` or a TOML value) and check it."""
+    def parse(self, raw, where, typed=False):
+        """Convert ``raw`` (a string from ``--set`` or a TOML value) and check it.
+
+        Parameters
+        ----------
+        raw : object
+            Text to convert (``--set``), or a typed value (TOML, JSON).
+        where : str
+            The key as the message names it.
+        typed : bool
+            ``raw`` comes from a typed source (a TOML file): a string is only accepted
+            for a text key, never converted (``duration = "2"`` is refused, naming the
+            key and the type it needs).
+        """
         value = raw
+        if typed and isinstance(raw, str) and self.kind is not str:
+            raise UsageError(f"{where}: must be {_KIND_NAMES[self.kind]}, not the string "
+                             f"{shown(raw)}")
+        if isinstance(raw, bool) and self.kind is not bool:
+            raise UsageError(f"{where}: must be {_KIND_NAMES[self.kind]}, not the boolean "
+                             f"{str(raw).lower()}")
         if isinstance(raw, str) and self.kind is not str:
             text = raw.strip()
             if self.optional and text.lower() in ("none", ""):
@@ -142,7 +163,7 @@ def unknown_key_error(section, key, params):
     return UsageError(f"unknown key {section}.{key}; valid keys of [{section}]: {valid}")
 
 
-def apply_values(section, current, values, params, where=None):
+def apply_values(section, current, values, params, where=None, typed=False):
     """Validate and merge ``values`` (a mapping) into ``current`` (a dict).
 
     Parameters
@@ -157,6 +178,10 @@ def apply_values(section, current, values, params, where=None):
         The schema.
     where : str, optional
         Prefix for messages (e.g. the file the values came from).
+    typed : bool or dict
+        The values (True: all; a dict: its keys, each mapped to the file it came from,
+        which the message names) come from a typed source (TOML): see
+        :meth:`Param.parse`.
     """
     schema = by_name(params)
     for key, raw in values.items():
@@ -165,6 +190,8 @@ def apply_values(section, current, values, params, where=None):
             if where:
                 err = UsageError(f"{where}: {err}")
             raise err
-        label = f"{section}.{key}" if where is None else f"{where}: {section}.{key}"
-        current[key] = schema[key].parse(raw, label)
+        source = typed.get(key) if isinstance(typed, dict) else where
+        label = f"{section}.{key}" if source is None else f"{source}: {section}.{key}"
+        strict = typed is True or (isinstance(typed, dict) and key in typed)
+        current[key] = schema[key].parse(raw, label, typed=strict)
     return current

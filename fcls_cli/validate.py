@@ -83,6 +83,42 @@ def assumptions(items):
     return list(items)
 
 
+_EMPTY = {"name": "{option}: the name is empty",
+          "value": "{option}: the value is empty",
+          "file": "{option}: the file name is empty",
+          "dir": "{option}: the directory name is empty",
+          "input": "an input file name is empty ({option})"}
+
+
+def nonempty(*options):
+    """Refuse an empty value of an option that takes a name, a value or a path.
+
+    ``--reference ''`` or ``--params ''`` would otherwise read as the option not given
+    (the default), and an empty path as the current directory.
+
+    Parameters
+    ----------
+    *options : tuple
+        ``(option, value, kind)``: ``value`` None (not given), a string or path, or a
+        sequence of them (a repeatable option or an argument taking several);
+        ``kind`` one of ``name``, ``value`` (blank counts as empty), ``file``,
+        ``dir`` or ``input`` (only ``""`` is empty: a blank is a valid file name).
+
+    Raises
+    ------
+    UsageError
+        Naming the option (exit 2).
+    """
+    for option, value, kind in options:
+        if value is None:
+            continue
+        items = (value,) if isinstance(value, str | bytes | os.PathLike) else value
+        for item in items:
+            text = os.fsdecode(item) if isinstance(item, bytes) else os.fspath(item)
+            if (text.strip() if kind in ("name", "value") else text) == "":
+                raise UsageError(_EMPTY[kind].format(option=option))
+
+
 def memory_limit():
     """The memory limit in bytes (``FCLS_MEMORY_LIMIT``, default 8 GiB)."""
     text = os.environ.get(MEMORY_ENV, "").strip()
@@ -196,6 +232,27 @@ def compensate_options(train_periods, period, run):
     optional_number("--train-periods", train_periods, low=0, integer=True)
     optional_number("--period", period, low=0.0, strict_low=True)
     optional_number("--run", run, low=1, integer=True)
+
+
+# Bytes one worker process of a sweep holds: the interpreter with numpy, numba and the
+# compiled loop (about 90 MB measured) and one point's run, rounded up.
+WORKER_BYTES = 128 << 20
+
+
+def sweep_workers(workers=None, scheduler=None):
+    """``--workers N`` / ``--scheduler local:N``: N >= 1, and N worker processes within
+    the memory limit (10**8 workers would start processes until the machine stops)."""
+    if workers is not None and scheduler:
+        raise UsageError("--workers and --scheduler: give one (Dask's workers are its own)")
+    n, what = workers, "--workers"
+    if scheduler:
+        m = re.fullmatch(r"local:(\d+)", scheduler.strip())
+        n, what = (int(m.group(1)), f"--scheduler {scheduler.strip()}") if m else (None, "")
+    if n is None:
+        return
+    number(what, n, low=1, integer=True)
+    check_memory(float(n) * WORKER_BYTES, f"{what}: {n:,} worker processes (about "
+                 f"{WORKER_BYTES >> 20} MB each)")
 
 
 # Bytes an import holds per byte of its input files (text parsed into float64

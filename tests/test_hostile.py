@@ -33,8 +33,16 @@ from tests.conftest import make_config
 from tests.observe import Observer, assert_clean, tally
 
 FCLS = [sys.executable, "-m", "fcls_cli"]
+REPO = Path(__file__).resolve().parents[1]
 CASES = []  # every case's observation (tests.observe.Case), in the order run
 ROOT = os.geteuid() == 0
+
+
+def fcls_env():
+    """The environment of an ``fcls`` process: this checkout's package first on the path
+    (not an installed one, such as another checkout's editable install)."""
+    path = os.pathsep.join(p for p in (str(REPO), os.environ.get("PYTHONPATH")) if p)
+    return {**os.environ, "PYTHONPATH": path}
 
 
 def sha(path):
@@ -92,6 +100,7 @@ def run_process(kind, work, argv, inputs=(), outs=(), codes=(0, 1, 2), expect=No
                 stdout=subprocess.PIPE, keep=(), **kwargs):
     """:func:`run_case` for a real ``fcls`` process (``argv`` after ``fcls``)."""
     obs = Observer(work, inputs, outs, keep)
+    kwargs.setdefault("env", fcls_env())
     r = subprocess.run(FCLS + [str(a) for a in argv], cwd=work, stdout=stdout,
                        stderr=subprocess.PIPE, timeout=300, **kwargs)
     err = r.stderr.decode("utf-8", "replace")
@@ -377,7 +386,8 @@ def test_two_concurrent_simulations(tmp_path):
     won = Observer(tmp_path, outs=["new.h5"])
     lost = Observer(tmp_path, keep=[tmp_path / "new.h5"])  # what the winner wrote
     procs = [subprocess.Popen(FCLS + ["simulate", "--duration", "2", "--seed", str(i), "-o",
-                                      "new.h5"], cwd=tmp_path, stdout=subprocess.PIPE,
+                                      "new.h5"], cwd=tmp_path, env=fcls_env(),
+                              stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True) for i in (1, 2)]
     out = [p.communicate(timeout=300) for p in procs]
     codes = sorted(p.returncode for p in procs)
@@ -415,7 +425,8 @@ def test_stale_temporary_files_removed(work):
 
 def test_sigkill_leaves_a_temp_that_the_next_run_removes(tmp_path):
     proc = subprocess.Popen(FCLS + ["-q", "simulate", "--duration", "300", "-o", "big.h5"],
-                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                            cwd=tmp_path, env=fcls_env(), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and not stray(tmp_path) and proc.poll() is None:
         time.sleep(0.002)
@@ -948,27 +959,10 @@ def test_unreadable_inputs_exit_1(work):
              (["simulate", "--config", "secret.toml", "-o", "s.h5"], 2)]
     for argv, code in cases:
         obs = Observer(work, outs=[])
-        r = subprocess.run(prefix + FCLS + argv, cwd=work, capture_output=True, text=True,
-                           timeout=300)
+        r = subprocess.run(prefix + FCLS + argv, cwd=work, env=fcls_env(), capture_output=True,
+                           text=True, timeout=300)
         record(obs.finish("unreadable_input", argv, r.returncode, r.stderr, r.stdout, (code,),
                           "cannot read (Permission denied)"))
-
-
-def test_hostile_tally(tmp_path):
-    """The counts, from every case's recorded observation (run last in this module):
-    written to ``FCLS_RELIABILITY_JSON`` (key ``hostile``, with each case), and every
-    case clean (an unclean one fails its own test and shows here in ``unclean`` and in
-    the counter of its problem)."""
-    summary = Path(os.environ.get("FCLS_RELIABILITY_JSON", tmp_path / "reliability.json"))
-    data = json.loads(summary.read_text()) if summary.exists() else {}
-    counts = tally(CASES)
-    data["hostile"] = {**counts, "cases_observed": [c.record() for c in CASES]}
-    summary.parent.mkdir(parents=True, exist_ok=True)
-    summary.write_text(json.dumps(data, indent=1, sort_keys=True))
-    print(json.dumps({k: v for k, v in counts.items() if k != "classes"}, sort_keys=True))
-    assert counts["cases"] >= 100, counts
-    assert counts["unclean"] == 0 and counts["clean"] == counts["cases"], [
-        c.record() for c in CASES if not c.clean]
 
 
 def test_guarded_file_closed_under_hdf5_never_raises(tmp_path):
@@ -1017,3 +1011,234 @@ def test_the_baseline_label_cannot_be_taken(tmp_path):
     assert r.exit_code == 2, r.output
     assert "the label 'none' is the PI-only baseline's" in r.output
     assert not (tmp_path / "rep").exists()
+
+
+# -- issue #13, held-out trial III: the remaining failures and the reviewer's own cases ----
+
+MAPPING_COLUMNS = "[columns]\nt = 0\nx_m = 1\nv_m = 2\nu = 3\n"
+
+
+def test_a_multi_character_delimiter_is_refused(work):
+    """``[import] delimiter = ";;"`` (held-out trial III): an internal error (numpy's
+    TypeError: one character only). Refused naming the key, exit 2, nothing written."""
+    (work / "m.toml").write_text('[import]\ndelimiter = ";;"\n' + MAPPING_COLUMNS)
+    run_process("mapping_values", work, ["import", "a.csv", "--mapping", "m.toml", "-o",
+                                         "i.h5"], ["a.csv", "m.toml"], ["i.h5"], (2,),
+                "import.delimiter: must be one character")
+
+
+@pytest.mark.parametrize("delimiter", ["\\n", "\\r", "#", "1", ".", "-", ""])
+def test_delimiters_that_cannot_split_a_row(work, delimiter):
+    """A line end (numpy's TypeError, an internal error), the comment mark, a character
+    of a number, an empty string: refused before anything is read."""
+    (work / "m.toml").write_text(f'[import]\ndelimiter = "{delimiter}"\n' + MAPPING_COLUMNS)
+    run_case("mapping_values", work, ["import", "a.csv", "--mapping", "m.toml", "-o", "i.h5"],
+             ["a.csv", "m.toml"], ["i.h5"], (2,), "import.delimiter")
+
+
+def test_a_tab_delimiter_imports(work):
+    (work / "tab.csv").write_text((work / "a.csv").read_text().replace(",", "\t"))
+    (work / "m.toml").write_text('[import]\ndelimiter = "\\t"\n' + MAPPING_COLUMNS)
+    run_case("mapping_values", work, ["import", "tab.csv", "--mapping", "m.toml", "-o",
+                                      "i.h5"], ["tab.csv", "m.toml"], ["i.h5"], (0,))
+    assert read_log(work / "i.h5").n == 2000
+
+
+def test_a_toml_string_is_not_a_number(work):
+    """``[run] duration = "2"`` (held-out trial III) ran a 2-s simulation: a TOML value
+    is typed, so a string where a number is needed is refused, naming key and type."""
+    (work / "c.toml").write_text('[run]\nduration = "2"\n')
+    run_process("toml_types", work, ["simulate", "--config", "c.toml", "-o", "s.h5"],
+                ["c.toml"], ["s.h5"], (2,),
+                "c.toml: run.duration: must be a number, not the string '2'")
+
+
+TYPED_TOML = [
+    ("--config", "seed = true\n", "seed"),
+    ("--config", "[run]\nsample_rate_hz = \"1000\"\n", "run.sample_rate_hz: must be a number"),
+    ("--config", "[plant]\nsubsteps = true\n", "plant.substeps: must be an integer, not the "
+     "boolean true"),
+    ("--config", "[plant]\nJ = \"7.9e-6\"\n", "plant.J: must be a number"),
+    ("--config", "[controller]\ndelay = \"true\"\n", "controller.delay: must be a boolean"),
+    ("--config", "[sensors]\nvelocity_delay = \"2\"\n", "sensors.velocity_delay"),
+    ("--config", "[disturbances]\nload_torque = \"0\"\n", "disturbances.load_torque"),
+    ("--config", "[safeguard]\nenabled = \"yes\"\n", "safeguard.enabled: must be a boolean"),
+    ("--config", "[reference]\nomega = \"3\"\n", "c.toml: reference.omega: must be a number"),
+    ("--config", "[compensator]\nname = \"coulomb\"\ntanh_gain = \"4\"\n",
+     "c.toml: compensator.tanh_gain: must be a number"),
+    ("--config", "[compensator]\nname = \"coulomb\"\ntanh_gain = true\n",
+     "compensator.tanh_gain: must be a number, not the boolean true"),
+    ("--mapping", "[sensors]\ntacho_noise = \"0.05\"\n", "m.toml: sensors.tacho_noise"),
+    ("--mapping", "[run]\nduration = \"2\"\n", "m.toml: run.duration"),
+    ("--mapping", "[sensors]\ndifference_samples = true\n", "sensors.difference_samples"),
+    ("--mapping", "[plant]\nKm = \"0.16\"\n", "m.toml: plant.Km"),
+    ("--mapping", "[controller]\nK = \"0.005\"\n", "m.toml: controller.K"),
+]
+
+
+@pytest.mark.parametrize("option, text, expect", TYPED_TOML)
+def test_typed_toml_values_every_section(work, option, text, expect):
+    """Strings and booleans where a number is needed, in every section of a --config and
+    of an import mapping (the string was converted; ``substeps = true`` became 1)."""
+    if option == "--config":
+        (work / "c.toml").write_text(text)
+        args, ins, outs = ["simulate", "--duration", "1", "--config", "c.toml", "-o",
+                           "s.h5"], ["c.toml"], ["s.h5"]
+    else:
+        (work / "m.toml").write_text(MAPPING_COLUMNS + text)
+        args, ins, outs = ["import", "a.csv", "--mapping", "m.toml", "-o", "i.h5"], \
+            ["a.csv", "m.toml"], ["i.h5"]
+    run_case("toml_types", work, args, ins, outs, (2,), expect)
+
+
+def test_a_set_overrides_a_typed_toml_value(work):
+    """``--set`` text still converts, also over a key a --config file set."""
+    (work / "c.toml").write_text('[reference]\nomega = 2.0\n')
+    run_case("toml_types", work, ["simulate", "--duration", "1", "--config", "c.toml",
+                                  "--set", "reference.omega=3", "-o", "s.h5"], ["c.toml"],
+             ["s.h5"], (0,))
+    assert read_log(work / "s.h5").config["reference"]["omega"] == 3.0
+
+
+def test_an_empty_reference_is_refused(work):
+    """``--reference ''`` (held-out trial III) ran the default sine: refused, naming it."""
+    run_process("empty_option", work, ["simulate", "--duration", "1", "--reference", "",
+                                       "-o", "s.h5"], (), ["s.h5"], (2,),
+                "--reference: the name is empty")
+
+
+EMPTY_OPTIONS = [
+    (["simulate", "--compensator", "", "-o", "s.h5"], "--compensator"),
+    (["simulate", "--preset", "", "-o", "s.h5"], "--preset"),
+    (["simulate", "--params", "", "-o", "s.h5"], "--params"),
+    (["simulate", "--config", "", "-o", "s.h5"], "--config"),
+    (["simulate", "--set", "", "-o", "s.h5"], "--set"),
+    (["simulate", "--set", " ", "-o", "s.h5"], "--set"),
+    (["compensate", "a.h5", "--params", "", "-o", "rep"], "--params"),
+    (["compensate", "a.h5", "--weights", "", "-o", "rep"], "--weights"),
+    (["compensate", "a.h5", "--compensator", "", "-o", "rep"], "--compensator"),
+    (["compensate", "", "-o", "rep"], "an input file name is empty"),
+    (["report", "", "-o", "r.html"], "an input file name is empty"),
+    (["report", "a.h5", "--baseline", "", "-o", "r.html"], "--baseline"),
+    (["identify", "a.h5", "--experiment", "", "-o", "p.toml"], "--experiment"),
+    (["import", "a.csv", "--mapping", "", "-o", "i.h5"], "--mapping"),
+    (["import", "a.csv", "--columns", "", "-o", "i.h5"], "--columns"),
+    (["import", "a.csv", "--columns", "t,x_m,v_m,u", "--experiment", "", "-o", "i.h5"],
+     "--experiment"),
+    (["import", "a.csv", "--columns", "t,x_m,v_m,u", "-o", ""], "-o"),
+    (["info", ""], "an input file name is empty"),
+    (["sweep", "", "-o", "st"], "an input file name is empty"),
+    (["sweep", "-o", "st", "--compensator", "coulomb", "--grid", "compensator.tanh_gain=10",
+      "--scheduler", ""], "--scheduler"),
+    (["sweep", "-o", "", "--compensator", "coulomb", "--grid", "compensator.tanh_gain=10"],
+     "-o"),
+]
+
+
+@pytest.mark.parametrize("args, expect", EMPTY_OPTIONS)
+def test_empty_names_and_paths_are_refused(work, args, expect):
+    """Every option taking a name or a path: an empty value read as the option not given
+    (``--params ''``, ``--baseline ''``), as the current directory (``report ''`` read
+    every log there, ``import -o ''`` and ``sweep -o ''`` wrote into it), or was refused
+    naming ``.``: now exit 2, naming the option, nothing written."""
+    run_case("empty_option", work, args, ["a.h5", "a.csv"], ["s.h5", "rep", "r.html",
+                                                             "p.toml", "i.h5", "st"],
+             (2,), expect)
+
+
+def test_compensate_refuses_an_empty_output_directory(work):
+    """``compensate -o ''`` (held-out trial III) wrote none.h5 and coulomb.h5 into the
+    current directory."""
+    run_process("empty_option", work, ["compensate", "a.h5", "--compensator", "coulomb",
+                                       "-o", ""], ["a.h5"], [], (2,),
+                "-o: the directory name is empty")
+    with pytest.raises(FclsError, match="an output directory name is empty"):
+        from fcls_cli.replay import compensate
+        compensate(work / "a.h5", "")
+
+
+def _default_disposition(sig):
+    """A preexec_fn: ``sig`` at its default in the child, whatever the test runner's
+    (under ``nohup`` SIGHUP is ignored, and the tool keeps it so)."""
+    return lambda: signal.signal(sig, signal.SIG_DFL)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGHUP, signal.SIGQUIT], ids=["SIGHUP", "SIGQUIT"])
+def test_hangup_or_quit_while_the_output_is_written(tmp_path, sig):
+    """SIGHUP (held-out trial III: the terminal closed) or SIGQUIT while the temporary
+    file is being written left ``.s.h5.PID.tmp`` behind: now as SIGINT and SIGTERM,
+    exit 1, ``Aborted!``, nothing under the output name, no temporary file."""
+    from tests.test_interrupt import (
+        SLOW_IO,
+        WRITE_DELAY,
+        assert_interrupted,
+        assert_nothing_written,
+        env,
+        signal_when,
+        temps,
+    )
+
+    work, mark = tmp_path / "work", tmp_path / "mark"
+    work.mkdir()
+    mark.mkdir()
+    args = ["simulate", "--duration", "3", "-o", "s.h5"]
+    obs = Observer(work, outs=[])
+    rc, out, err, _ = signal_when(
+        SLOW_IO + args, work, sig, lambda: temps(work) != [] and (mark / "writing").exists(),
+        env(FCLS_TEST_WRITE_DELAY=WRITE_DELAY, FCLS_TEST_WRITE_MARK=mark),
+        preexec_fn=_default_disposition(sig))
+    case = obs.finish("signals", [signal.Signals(sig).name, *args], rc, err, out, (1,),
+                      "Aborted!", one_line=False)
+    if [ln for ln in err.splitlines() if ln.strip()] != ["Aborted!"]:
+        case.problems["stderr_lines"] = err[:300]
+    record(case)
+    assert_interrupted(rc, out, err)
+    assert_nothing_written(work, ["s.h5"])
+
+
+def test_an_ignored_hangup_stays_ignored(tmp_path):
+    """Started with SIGHUP ignored (``nohup``), the tool keeps it ignored: the run ends
+    normally and writes its output."""
+    from tests.test_interrupt import SLOW_IO, WRITE_DELAY, env, signal_when, temps
+
+    work, mark = tmp_path / "work", tmp_path / "mark"
+    work.mkdir()
+    mark.mkdir()
+    rc, out, err, _ = signal_when(
+        SLOW_IO + ["simulate", "--duration", "3", "-o", "s.h5"], work, signal.SIGHUP,
+        lambda: temps(work) != [] and (mark / "writing").exists(),
+        env(FCLS_TEST_WRITE_DELAY=WRITE_DELAY, FCLS_TEST_WRITE_MARK=mark),
+        preexec_fn=lambda: signal.signal(signal.SIGHUP, signal.SIG_IGN))
+    assert rc == 0, err
+    assert read_log(work / "s.h5").n == 3000 and temps(work) == []
+
+
+@pytest.mark.parametrize("extra, expect", [
+    (["--workers", "100000000"], "FCLS_MEMORY_LIMIT"),
+    (["--workers", "0"], "--workers: must be >= 1"),
+    (["--scheduler", "local:100000000"], "FCLS_MEMORY_LIMIT"),
+    (["--workers", "2", "--scheduler", "local:2"], "give one"),
+])
+def test_sweep_workers_are_bounded(work, extra, expect):
+    """``sweep --workers 100000000`` (the reviewer's case) started processes until the
+    machine stopped (3,340 when it was killed after 300 s), and left the study directory:
+    the workers' memory is estimated against the limit first, exit 2, nothing written."""
+    run_case("values", work, ["sweep", "-o", "st", "--compensator", "coulomb", "--grid",
+                              "compensator.tanh_gain=10", *extra], (), ["st"], (2,), expect)
+
+
+def test_hostile_tally(tmp_path):
+    """The counts, from every case's recorded observation (run last in this module):
+    written to ``FCLS_RELIABILITY_JSON`` (key ``hostile``, with each case), and every
+    case clean (an unclean one fails its own test and shows here in ``unclean`` and in
+    the counter of its problem)."""
+    summary = Path(os.environ.get("FCLS_RELIABILITY_JSON", tmp_path / "reliability.json"))
+    data = json.loads(summary.read_text()) if summary.exists() else {}
+    counts = tally(CASES)
+    data["hostile"] = {**counts, "cases_observed": [c.record() for c in CASES]}
+    summary.parent.mkdir(parents=True, exist_ok=True)
+    summary.write_text(json.dumps(data, indent=1, sort_keys=True))
+    print(json.dumps({k: v for k, v in counts.items() if k != "classes"}, sort_keys=True))
+    assert counts["cases"] >= 100, counts
+    assert counts["unclean"] == 0 and counts["clean"] == counts["cases"], [
+        c.record() for c in CASES if not c.clean]

@@ -65,14 +65,16 @@ def env(**extra):
     return {**os.environ, "PYTHONPATH": path, **{k: str(v) for k, v in extra.items()}}
 
 
-def signal_when(argv, cwd, sig, ready, environ=None, timeout=600):
+def signal_when(argv, cwd, sig, ready, environ=None, timeout=600, **popen):
     """Run ``argv``; poll until ``ready()``, send ``sig``; return rc, stdout, stderr, seconds.
 
     Fails if the process ends before ``ready()`` (the signal would land on nothing).
+    ``popen``: more arguments of :class:`subprocess.Popen` (``preexec_fn``).
     """
     out, err = cwd.parent / f"{cwd.name}.out", cwd.parent / f"{cwd.name}.err"
     with out.open("wb") as fo, err.open("wb") as fe:
-        proc = subprocess.Popen(argv, cwd=cwd, stdout=fo, stderr=fe, env=environ or env())
+        proc = subprocess.Popen(argv, cwd=cwd, stdout=fo, stderr=fe, env=environ or env(),
+                                **popen)
         t0 = time.perf_counter()
         while not ready():
             if proc.poll() is not None:

@@ -20,8 +20,13 @@ SCHEDULER_RE = re.compile(r"^(tcp|tls|inproc|ucx)://\S+$|^local:(\d+)$")
 
 
 def _ignore_sigint():
-    """Worker processes leave Ctrl-C to the sweep, which stops them."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    """Worker processes leave Ctrl-C (and SIGHUP, SIGQUIT) to the sweep, which stops
+    them."""
+    from fcls_cli.interrupt import SIGNALS
+
+    for sig in SIGNALS:
+        if sig != signal.SIGTERM:
+            signal.signal(sig, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
@@ -124,7 +129,11 @@ class DaskExecutor:
 
 
 def make_executor(workers=None, scheduler=None):
-    """The executor of ``--workers N`` / ``--scheduler ADDRESS``."""
+    """The executor of ``--workers N`` / ``--scheduler ADDRESS`` (checked first:
+    :func:`fcls_cli.validate.sweep_workers`)."""
+    from fcls_cli.validate import sweep_workers
+
+    sweep_workers(workers, scheduler)
     if scheduler:
         return DaskExecutor(scheduler)
     return LocalExecutor(workers)

@@ -171,6 +171,7 @@ def run_sweep(spec, study, workers=None, scheduler=None, force=False, quiet=Fals
     -------
     SweepOutcome
     """
+    outputs.check_output_dir(study)  # before Path(): an empty name is not "."
     study = Path(study)
     points, groups, draws = prepare(spec)
     journal, same = plan_study(study, spec, spec_path, force)
