@@ -174,7 +174,9 @@ def test_readme_commands_parse(tmp_path, monkeypatch):
         if w[0] != "fcls":
             continue
         assert w[1] in main.commands, c
-        ctx = click.Context(main, info_name="fcls")
+        # with main's settings: a context without them (help names "--help" only) makes
+        # click cache each command's help option without "-h", for every later test
+        ctx = click.Context(main, info_name="fcls", **main.context_settings)
         main.commands[w[1]].make_context(w[1], w[2:], parent=ctx)  # raises on a bad option
 
 
