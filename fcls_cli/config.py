@@ -254,9 +254,10 @@ class ConfigBuilder:
             hint = ""
             if isinstance(why, dict) and any(k in why for k in missing):
                 keys = [k for k in missing if k in why]
-                hint = " (" + "; ".join(f"{k} was not identified: {why[k]}" for k in keys) + \
-                    "; rerun fcls identify with " + " ".join(
-                        f"--assume {k}=VALUE" for k in keys if k != "sigma1") + ")"
+                # the remedy first: the reasons are long, and a message is cut at 400
+                hint = (": rerun fcls identify with " + " ".join(
+                    f"--assume {k}=VALUE" for k in keys if k != "sigma1")
+                    + " (see [not_identified] in the file for why)")
             raise UsageError(f"{path}: [plant] is missing {', '.join(missing)}{hint}")
         apply_values("plant", self.cfg["plant"], values, PLANT, str(path))
         try:

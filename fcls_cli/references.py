@@ -343,12 +343,12 @@ def detect_period(v, dt, min_samples=MIN_PERIOD_SAMPLES, min_periods=MIN_PERIODS
     # friction and meet another's. So every whole period's RMS must be within
     # REPEAT_RATIO of every other's (noise adds alike to each: it cannot fail this)
     edges = np.round(np.arange(int(n // lag) + 1) * lag).astype(int)
-    rms = [float(np.sqrt(np.mean(x[a:b] ** 2))) for a, b in zip(edges[:-1], edges[1:], strict=True)
-           if b > a]
+    rms = [float(np.sqrt(np.mean(x[a:b] ** 2)))
+           for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
     if len(rms) >= 2 and max(rms) > REPEAT_RATIO * min(rms):
         return None, (f"v_ref does not repeat: its shape recurs every {lag * dt:.4g} s, but "
                       f"the periods' RMS runs from {min(rms):.3g} to {max(rms):.3g} (at most "
-                      f"x{REPEAT_RATIO:g}); give --period S if it has one")
+                      f"x{REPEAT_RATIO:g})")
     return float(lag * dt), None
 
 

@@ -95,7 +95,8 @@ def test_coarse_encoder_sigma0_not_identifiable(tmp_path):
     assert "sigma0" in doc["not_identified"] and "sigma0" not in doc["plant"]
     res = CliRunner().invoke(main, ["simulate", "--params", str(out), "-o",
                                     str(tmp_path / "x.h5")])
-    assert res.exit_code == 2 and "sigma0 was not identified" in res.output
+    assert res.exit_code == 2 and "--assume sigma0=VALUE" in res.output  # the remedy first
+    assert "see [not_identified]" in res.output and len(res.output.splitlines()) == 1
     r2 = identify([exp, path], assume={"sigma0": 100.0})
     assert r2.assumed["sigma0"] == 100.0 and "assumed sigma0" in r2.estimates["sigma1"].source
 

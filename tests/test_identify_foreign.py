@@ -140,6 +140,11 @@ def test_fit_warnings_name_the_logs_the_plant_does_not_explain():
     assert "c.h5" in out[1] and "nrmse_x diverged" in out[1] and "nrmse_v" not in out[1]
     assert "g.h5" in out[2] and "nrmse_v 1.5" in out[2] and "nrmse_x" not in out[2]
     assert "h.h5" in out[3] and "nrmse_v 1.5" in out[3]
+    many = {f"r{i}.h5": {"nrmse_v": 9.0, "nrmse_x": 2.0 + i, "experiment": "torque_ramps",
+                         "stand_ins": "not identified, stood in: Fs = Fc"} for i in range(12)}
+    (line,) = fit_warnings(many)  # twelve runs of one experiment: one line
+    assert line.startswith("[fit] 12 torque_ramps logs (r0.h5, ...)") and "2 to 13" in line
+    assert "not [plant] as written" in line and "Fs = Fc" in line
 
 
 @pytest.mark.parametrize("plant, needle", [
@@ -432,3 +437,18 @@ def test_the_same_log_twice_is_a_usage_error(tmp_path):
     line = r.output.strip()
     assert "\n" not in line and "a.h5" in line and "b.h5" in line and "the same data" in line
     assert not (tmp_path / "p.toml").exists()
+
+
+@pytest.mark.slow
+def test_a_presliding_run_that_never_moved_with_sensors_unstated(tmp_path):
+    """A servo's presliding within a count, sensors not stated: the run's resolution is
+    the other logs' (said), sigma0 is reported as not resolvable with its bound, and the
+    identification goes on (before: "the torque does not rise with the displacement",
+    exit 1, for the whole identification; session-7 held-out sets P2 and P3)."""
+    rig = F.SERVO._replace(experiments=("gross_sliding", "presliding"))
+    logs = _import_set(tmp_path, rig, stated=False, runs=2, seed=3)
+    doc, out = _identify(tmp_path, logs)
+    assert "moved too little to show its resolution: 6.3e-05 rad/count" in out, out
+    why = doc["not_identified"]["sigma0"]
+    assert "did not move" in why and "sigma0 >=" in why and "first of 2 runs" in why, why
+    assert abs(_err(doc, "J", F.SERVO.truth.J)) < 0.05

@@ -141,6 +141,7 @@ class OpenLoopSlips:
     def __init__(self, runs, km):
         self.km = km
         self.items = []  # (run, k0, k1, direction, travel, logged crossing times)
+        short = 0  # stuck states whose slip travels too little to time
         for e in runs:
             s = e.log.signals
             dt = float(s["t"][1] - s["t"][0])
@@ -160,6 +161,7 @@ class OpenLoopSlips:
                 d = float(np.sign(rel[int(np.argmax(np.abs(rel)))]))
                 travel = float(np.max(d * rel))
                 if travel < MIN_TRAVEL_COUNTS * res:
+                    short += 1
                     continue
                 logged = [_crossing(d * rel, f * travel) for f in TRAVEL_FRACTIONS]
                 # simulated no further than twice the logged moments (later is "late")
@@ -169,8 +171,10 @@ class OpenLoopSlips:
             step = len(self.items) / MAX_SLIPS
             self.items = [self.items[int(i * step)] for i in range(MAX_SLIPS)]
         if len(self.items) < MIN_SLIPS:
+            why = (f"; {short} more moved from a stuck state but travelled less than "
+                   f"{MIN_TRAVEL_COUNTS} encoder counts, too little to time" if short else "")
             raise ValueError(f"only {len(self.items)} slips from a stuck state (need "
-                             f"{MIN_SLIPS})")
+                             f"{MIN_SLIPS}){why}")
         self.windows = [(k0, k1) for _, k0, k1, *_ in self.items]
         self.by_position = True
         self._lp = np.zeros(N_LOAD)

@@ -9,6 +9,7 @@ stop the others; the result says which ran and why the others did not.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import re
 from dataclasses import dataclass, field
@@ -287,6 +288,12 @@ def load_experiments(paths, forced=None):
     return out, inputs, notes
 
 
+def _per_direction(moves, fs):
+    """``moves`` relative to ``fs`` as text: "0.2 %", or "0.2 % (v > 0), 0.1 % (v < 0)"."""
+    rel = [f"{m / f:.1%}" for m, f in zip(moves, fs, strict=False)]
+    return rel[0] if len(rel) == 1 else f"{rel[0]} (v > 0), {rel[1]} (v < 0)"
+
+
 def shared_resolution(exps, notes):
     """A run whose encoder barely moved takes the resolution the other runs show.
 
@@ -417,7 +424,11 @@ def pool_runs(number, title, results, failures=()):
         got = [(e, r.estimates[name]) for e, r in results
                if name in r.estimates and r.estimates[name].identified]
         if not got:
-            est[name] = next(r.estimates[name] for _, r in results if name in r.estimates)
+            head = next(r.estimates[name] for _, r in results if name in r.estimates)
+            n_all = sum(1 for _, r in results if name in r.estimates)
+            est[name] = head if n_all == 1 or not head.reason else dataclasses.replace(
+                head, reason=f"{head.reason} (the first of {n_all} runs; not identified in "
+                             "any)")
             continue
         pooled = pool.pool([pool.RunValue(e.path, x.value, x.std) for e, x in got])
         proto = got[0][1]
@@ -785,9 +796,12 @@ def identify(paths, experiment=None, assume=None, options=None):
                    + test
                    + ("" if inside else f", at the edge of {grid[0]:.3g}..{grid[-1]:.3g} "
                       "rad/s") + ")")
-            shot2, allowed = unpinned(vs, fs, c_min, grid, cost, exact, plant) if inside else \
-                (None, None)
+            level = between_levels(wins, at(vs, fs)) if kind == "open" and fs else None
+            shot2, allowed = unpinned(vs, fs, c_min, grid, cost, exact, plant, level) \
+                if inside else (None, None)
             diag["vs_allowed"] = allowed
+            if shot2 is not None and level is not None:
+                diag["between_levels"] = level
             return steps.StepResult(3, "vs from low-velocity motion", "ran", estimates={
                 "vs": steps.Estimate("vs", None, None, "rad/s", src, identified=False,
                                      reason=why)}, diagnostics=diag), shot2
@@ -848,7 +862,8 @@ def identify(paths, experiment=None, assume=None, options=None):
                 why = (f"vs from the slips depends on the ratio Fs/Fc more than the data pin "
                        f"it: {ratio_text} (standard error {se / vs:.0%} of the minimum "
                        f"{vs:.3g} rad/s, at most {VS_MAX_RSE:.0%})")
-                shot2, diag["vs_allowed"] = unpinned(vs, fs, c_min, grid, cost, exact, plant)
+                shot2, diag["vs_allowed"] = unpinned(vs, fs, c_min, grid, cost, exact, plant,
+                                                     level)
                 return steps.StepResult(3, "vs from low-velocity motion", "ran", estimates={
                     "vs": steps.Estimate("vs", None, None, "rad/s", src, identified=False,
                                          reason=why)}, diagnostics=diag), shot2
@@ -892,8 +907,7 @@ def identify(paths, experiment=None, assume=None, options=None):
                 got.append(m)
         out = [max([abs(g[i] - fs[i]) for g in got] + [0.0]) for i in range(n_dir)]
         return out, (f"; with sigma1 (the damping rule's, not identified) x/÷ "
-                     f"{SIGMA1_FACTOR:g} Fs moves by up to "
-                     + ", ".join(f"{x / f:.1%}" for x, f in zip(out, fs, strict=False))
+                     f"{SIGMA1_FACTOR:g} Fs moves by up to " + _per_direction(out, fs)
                      + ", in its standard error")
 
     def fs_step(fs, extra, at_what, caveat=""):
@@ -920,7 +934,7 @@ def identify(paths, experiment=None, assume=None, options=None):
         return steps.StepResult(2, "Fs from breakaway", "ran", estimates=est2,
                                 diagnostics=step2_now.diagnostics)
 
-    def unpinned(vs, fs, c_min, grid, cost, exact, plant):
+    def unpinned(vs, fs, c_min, grid, cost, exact, plant, level=None):
         """Fs where the slips do not single out vs: matched at their best vs, its standard
         error widened by how far Fs(vs) moves over the vs they allow (slip error within
         ``VS_ALLOW`` x the best). The ramps' breakaway moments set Fs nearly whatever vs
@@ -940,9 +954,10 @@ def identify(paths, experiment=None, assume=None, options=None):
         caveat = (f"matched at vs = {vs:.3g} rad/s, the slips' best, which they do not single "
                   f"out; over the vs they allow ({lo:.3g} to {hi:.3g} rad/s: slip error "
                   f"within {VS_ALLOW:g} x the best) Fs moves by up to "
-                  + ", ".join(f"{x / f:.1%}" for x, f in zip(extra, fs, strict=False))
-                  + ", in its standard error")
+                  + _per_direction(extra, fs) + ", in its standard error")
         extra = [math.hypot(a, b) for a, b in zip(extra, s1, strict=True)]
+        if level is not None:  # the low-velocity runs' friction level against the ramps'
+            extra = [math.hypot(a, level["tau"] * f) for a, f in zip(extra, fs, strict=False)]
         return fs_step(fs, extra, f"at vs = {vs:.3g} rad/s (the slips' best)" + s1_text,
                        caveat=caveat), (vs, lo, hi)
 
@@ -1098,6 +1113,7 @@ def identify(paths, experiment=None, assume=None, options=None):
                 allowed = shot3.diagnostics.get("vs_allowed")
                 if allowed:
                     result.stand_ins["vs"] = allowed
+                between_experiments(result, shot3.diagnostics.get("between_levels"))
             if before:
                 result.not_identified["vs"] = f"{before}; and {result.not_identified['vs']}"
         if why_not and "vs" in result.not_identified:
@@ -1140,7 +1156,9 @@ POOR_FIT = 1.0  # [fit]: an NRMSE above this (the error exceeds the logged motio
 
 
 def fit_warnings(fit):
-    """One warning per log that the identified plant does not explain (``[fit]``).
+    """A warning for each log that the identified plant does not explain (``[fit]``): one
+    per log, or one line for the logs of an experiment (with the same stand-ins) where
+    more than ``FIT_WARN_EACH`` of them are warned.
 
     ``nrmse_v`` is the velocity error over the logged velocity's RMS, ``nrmse_x`` the
     position error over the logged position's range: above ``POOR_FIT`` the simulated
@@ -1149,22 +1167,42 @@ def fit_warnings(fit):
     logged torque is judged by ``nrmse_x`` (and by ``nrmse_v`` too on gross sliding):
     on a log that hardly moves the velocity is mostly sensor noise.
     """
-    out = []
+    groups = {}  # (experiment, stand-ins) -> [(path, [(key, value)])]
     for path, entry in fit.items():
         # a log driven by its torque has both: the position error is the measure on one
         # that hardly moves (ramps, presliding, slow tracking), where the velocity is
         # mostly sensor noise; the velocity error counts on gross sliding
         keys = ("nrmse_v",) if "nrmse_x" not in entry else (
             ("nrmse_v", "nrmse_x") if entry.get("experiment") == "exp_torque" else ("nrmse_x",))
-        bad = [f"{k} {v if isinstance(v, str) else f'{v:.3g}'}"
-               for k in keys if k in entry
-               for v in [entry[k]] if isinstance(v, str) or v > POOR_FIT]
+        bad = [(k, entry[k]) for k in keys if k in entry
+               and (isinstance(entry[k], str) or entry[k] > POOR_FIT)]
         if bad:
-            out.append(f"[fit] {path} ({entry.get('experiment', '?')}): the identified plant "
-                       f"does not explain this log ({', '.join(bad)}; above {POOR_FIT:g} the "
-                       "error exceeds the logged motion)"
-                       + (f"; {entry['stand_ins']}" if entry.get("stand_ins") else ""))
+            key = (entry.get("experiment", "?"), entry.get("stand_ins", ""))
+            groups.setdefault(key, []).append((path, bad))
+    out = []
+    for (exp, stand_ins), logs in groups.items():
+        which = ("the identified plant" if not stand_ins else
+                 "the plant [fit] simulated (the identified one with stand-ins for what was "
+                 "not identified, below; not [plant] as written)")
+        if len(logs) <= FIT_WARN_EACH:
+            what = [(f"{path} ({exp})", ", ".join(
+                f"{k} {v if isinstance(v, str) else f'{v:.3g}'}" for k, v in bad))
+                for path, bad in logs]
+        else:  # one line for many runs of one experiment
+            vals = [v for _, bad in logs for _, v in bad]
+            nums = [v for v in vals if not isinstance(v, str)]
+            rng_ = (f"{min(nums):.3g} to {max(nums):.3g}" if nums else "") + (
+                ", some diverged" if len(nums) < len(vals) else "")
+            what = [(f"{len(logs)} {exp} logs ({logs[0][0]}, ...)", f"NRMSE {rng_}")]
+        for name, text in what:
+            out.append(f"[fit] {name}: {which} does not explain "
+                       f"{'this log' if len(logs) <= FIT_WARN_EACH else 'them'} ({text}; above "
+                       f"{POOR_FIT:g} the error exceeds the logged motion)"
+                       + (f"; {stand_ins}" if stand_ins else ""))
     return out
+
+
+FIT_WARN_EACH = 3  # [fit] warnings: one per log up to this many logs of an experiment
 
 
 def peak_caveat(result, have_sigma0):

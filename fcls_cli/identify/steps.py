@@ -585,11 +585,13 @@ def step4(t, u, x_m, a, km, J, resolution, Fs=None, min_counts=5, rng=None, sour
         # the bristles held the whole torque within a count: sigma0 >= ptp(F) / count
         rough = (float(np.ptp(km * u - J * a)) / resolution if resolution > 0 and J
                  else None)
+        bound = (f"; the torque held within it bounds sigma0 >= {rough:.3g} N m/rad"
+                 if rough else "")
         return StepResult(4, "sigma0 from presliding", "ran", estimates={
             "sigma0": Estimate("sigma0", None, None, "N m/rad", f"step 4: {source}",
-                               identified=False, reason="the encoder did not move in this "
-                               "presliding run (span 0): the bristles' deflection is below "
-                               "one count")},
+                               identified=False, reason=f"the encoder did not move in "
+                               f"{source or 'the presliding run'} (span 0 counts): the "
+                               f"bristles' deflection is below one count{bound}")},
             diagnostics={"span": span, "resolution": resolution, "rough_sigma0": rough})
     # counts on the encoder's grid: 5 counts of 2e-5 rad may come out as 9.99999e-5 rad
     if resolution > 0 and round(span / resolution, 6) < min_counts:
