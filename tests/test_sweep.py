@@ -373,3 +373,22 @@ def test_scenarios_and_the_robust_rule(tmp_path):
     assert [c["eligible"] for c in rc["table"]] == [True, True, False]
     spec.quantile = 0.0
     assert robust_choice(spec, rows)["best"]["settings"] == "compensator.margin = 4"
+
+
+def test_a_point_against_a_flagged_baseline_is_flagged():
+    """A factor that divides by a PI-only run the health checks flagged is not a result:
+    the point is flagged too, its health naming the baseline (issue #12: the sweep report
+    had such factors unmarked)."""
+    from fcls_cli.loop import simulate
+    from fcls_cli.sweep.worker import reduce_run
+    from tests.conftest import make_config
+
+    cfg = make_config("run.duration=4", compensator="coulomb")
+    result = simulate(cfg)
+    base = {"median_bump": 1e-3, "bumps": [1e-3] * 5}
+    row, _ = reduce_run(cfg, result, dict(base, flagged=False, health=""))
+    assert not row["flagged"] and "baseline" not in row["health"], row
+    row, _ = reduce_run(cfg, result, dict(base, flagged=True, health="saturated 40 %"))
+    assert row["flagged"] and row["health"].startswith(
+        "baseline (PI-only run) flagged: saturated 40 %"), row
+    assert row["factor"] is not None  # the number is kept, marked

@@ -285,7 +285,9 @@ def _drive(ex, points, groups, done, journal, progress):
         rec = done[b]
         return {"index": i, "args": points[i].args,
                 "baseline": {"median_bump": rec["row"]["median_bump"],
-                             "bumps": rec["bumps"] or [], "error": rec["row"]["error"]}}
+                             "bumps": rec["bumps"] or [], "error": rec["row"]["error"],
+                             "flagged": bool(rec["row"].get("flagged")),
+                             "health": rec["row"].get("health") or ""}}
 
     def fill():
         while len(inflight) < limit and (ready or waiting_groups):

@@ -64,7 +64,11 @@ def _period(cfg):
 
 def reduce_run(cfg, result, baseline=None):
     """The row's metrics of one simulated run (``baseline``: its PI-only run's
-    ``{"median_bump", "bumps"}``; None for the baseline itself)."""
+    ``{"median_bump", "bumps", "flagged", "health"}``; None for the baseline itself).
+
+    A point whose baseline is flagged is flagged too (its health says why): its factor
+    divides by a bump that is not a result, so it is never a candidate's.
+    """
     rm = result.metrics()
     bump = median_bump(rm) if rm is not None else None
     bumps = evaluated_values(rm.to_dict()) if rm is not None else []
@@ -84,6 +88,11 @@ def reduce_run(cfg, result, baseline=None):
                    baseline_bump=bump)
         return row, bumps
     base_bump = baseline["median_bump"]
+    if baseline.get("flagged"):  # a factor against a run that is not a result is none
+        row["flagged"] = True
+        row["health"] = "; ".join(x for x in (
+            f"baseline (PI-only run) flagged: {baseline.get('health') or 'see its row'}",
+            row["health"]) if x)
     ci = bootstrap_ratio_ci(baseline["bumps"], bumps) if bumps and baseline["bumps"] else None
     row.update(factor=reduction_factor(base_bump, bump), baseline_bump=base_bump,
                factor_lo=None if ci is None else ci[0], factor_hi=None if ci is None else ci[1])
