@@ -8,8 +8,9 @@ compensator" statement. The checks and their thresholds (``HealthThresholds``):
   fraction of samples at which the applied control ``u`` sits at an actuator limit
   (within 0.1 % of the range) exceeds ``saturation`` (5 %); the whole run's fraction,
   warm-up included, is given as well.
-- **compensator beyond the actuator**: the fraction of samples at which
-  ``u_comp`` lies outside ``[u_min, u_max]`` exceeds ``beyond_range`` (1 %).
+- **compensator beyond the actuator**: over the evaluated part of the run, the
+  fraction of samples at which ``u_comp`` lies outside ``[u_min, u_max]`` exceeds
+  ``beyond_range`` (1 %); the whole run's fraction is given as well.
 - **estimate unbounded or not converged**: over the evaluated part of the run
   (after the warm-up), an adaptive estimate is not finite, or it changes by more than
   ``trend`` (10 %) of its final value (:func:`estimate_change`: its mean over the
@@ -306,11 +307,17 @@ def run_health(signals, traces, controller, t_eval, train_curve=None, events=(),
                          f"({100 * whole:.1f} % of the whole run, warm-up included) "
                          f"(limit {100 * th.saturation:g} % of the evaluated part)"))
     if "u_comp" in signals:
-        f = beyond_range_fraction(signals["u_comp"], u_min, u_max)
-        peak = float(np.max(np.abs(signals["u_comp"]))) if len(signals["u_comp"]) else 0.0
+        uc = np.asarray(signals["u_comp"], float)
+        tt = np.asarray(signals["t"], float)[:len(uc)]
+        whole = beyond_range_fraction(uc, u_min, u_max)
+        ev = tt >= t_eval  # as saturation: a compensator still adapting in the warm-up
+        f = beyond_range_fraction(uc[ev], u_min, u_max) if np.any(ev) else whole
+        peak = float(np.max(np.abs(uc[ev] if np.any(ev) else uc))) if len(uc) else 0.0
         out.append(Check("beyond_range", f, th.beyond_range, f > th.beyond_range,
                          f"u_comp outside [{u_min:g}, {u_max:g}] V {100 * f:.1f} % of the "
-                         f"time, peak {peak:.3g} V (limit {100 * th.beyond_range:g} %)"))
+                         f"evaluated part ({100 * whole:.1f} % of the whole run), peak "
+                         f"{peak:.3g} V (limit {100 * th.beyond_range:g} % of the "
+                         "evaluated part)"))
     t = np.asarray(signals["t"], float)
     for name, y in traces.items():
         if name in NOT_ESTIMATES or not np.any(y):

@@ -106,6 +106,14 @@ def test_health_checks_on_constructed_signals():
     (sat,) = [c for c in run_health(sig, {}, ctrl, 5.0) if c.name == "saturation"]
     assert sat.value == 0.0 and not sat.failed and "10.0 % of the whole run" in sat.text
     sig["u"] = np.zeros_like(t)
+    # u_comp beyond the actuator: judged over the evaluated part, as saturation is
+    sig["u_comp"] = np.where(t < 1.0, 9.0, 0.0)  # a compensator still adapting: warm-up
+    (br,) = [c for c in run_health(sig, {}, ctrl, 5.0) if c.name == "beyond_range"]
+    assert br.value == 0.0 and not br.failed and "10.0 % of the whole run" in br.text
+    sig["u_comp"] = np.where(t >= 9.0, -6.0, 0.0)  # 20 % of the evaluated part
+    (br,) = [c for c in run_health(sig, {}, ctrl, 5.0) if c.name == "beyond_range"]
+    assert br.value == pytest.approx(0.2, abs=1e-3) and br.failed and "peak 6 V" in br.text
+    sig["u_comp"] = np.zeros_like(t)
     # an estimate that ramps through the evaluation has not converged; a settled one has
     ramp, settled = 1.0 + np.exp(0.5 * t), 2.0 + np.exp(-t)
     checks = run_health(sig, {"a_hat": ramp, "b_hat": settled}, ctrl, 5.0)
