@@ -510,6 +510,33 @@ def _units(ds, path, label, expected=None):
     return units
 
 
+def declared_bytes(path):
+    """Bytes the datasets of ``path``'s /signals and /compensator declare (their shapes
+    times 8, from the metadata alone), or None if it cannot tell (:func:`read_log` says
+    why). A small compressed file can declare billions of samples."""
+    try:
+        with h5py.File(path, "r") as f:
+            total = 0
+            for group in ("signals", "compensator"):
+                g = f.get(group)
+                if isinstance(g, h5py.Group):
+                    total += sum(int(ds.size) * 8 for ds in g.values()
+                                 if isinstance(ds, h5py.Dataset))
+            return total
+    except Exception:  # any damage: the validating reader reports it
+        return None
+
+
+def check_declared_size(path):
+    """Refuse (exit 2, with the estimate) a log whose declared size exceeds the memory
+    limit, before any of it is read (:func:`fcls_cli.validate.check_memory`)."""
+    from fcls_cli import validate
+
+    nbytes = declared_bytes(path)
+    if nbytes:
+        validate.check_memory(float(nbytes), f"{path}: reading its signals (as declared)")
+
+
 def sample_count(path):
     """The number of samples of the log at ``path`` from its metadata (no data read),
     or None if it cannot tell (:func:`read_log` then says why)."""
@@ -549,6 +576,7 @@ def read_log(path, signals=None):
         raise DataError(f"{path}: cannot read ({exc.strerror or exc})") from None
     if not ok:
         raise DataError(f"{path}: not an HDF5 file")
+    check_declared_size(path)
     try:
         with h5py.File(path, "r") as f:
             return _read(f, path, signals)

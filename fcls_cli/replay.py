@@ -105,8 +105,11 @@ def parse_variant(spec):
             k, v = item.split("=", 1)
             overrides[k.strip()] = v.strip()
     label = (label or name).strip()
-    if not label or any(c in label for c in "/\\\0") or label.startswith("."):
-        raise UsageError(f"--compensator {shown(spec)}: invalid label {shown(label)}")
+    if not label or any(c in label for c in "/\\\0") or label.startswith(".") \
+            or any(not c.isprintable() for c in label):  # a file name and a table cell
+        raise UsageError(f"--compensator {shown(spec)}: invalid label {shown(label)} (a "
+                         "label names the replay's file: printable, no '/', not starting "
+                         "with '.')")
     return Variant(label, name, overrides)
 
 

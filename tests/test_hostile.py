@@ -1227,6 +1227,43 @@ def test_sweep_workers_are_bounded(work, extra, expect):
                               "compensator.tanh_gain=10", *extra], (), ["st"], (2,), expect)
 
 
+def test_a_sweep_spec_whose_scenario_is_not_tables(work):
+    """``scenario = 5`` (held-out trial IV): "internal error: TypeError: 'int' object is
+    not iterable". Refused naming the key, exit 2, nothing written."""
+    (work / "s.toml").write_text('compensators = ["coulomb"]\nscenario = 5\n[base]\n'
+                                 'duration = 1.0\n')
+    run_case("spec_values", work, ["sweep", "s.toml", "-o", "st", "--workers", "1"],
+             ["s.toml"], ["st"], (2,), "scenario must be [[scenario]] tables")
+
+
+@pytest.mark.parametrize("command", [["info"], ["report", "-o", "r.html"],
+                                     ["identify", "-o", "p.toml"]])
+def test_a_small_log_that_declares_a_huge_length(work, command):
+    """A 25-kB log whose signals declare 3e8 samples each (sparse compressed chunks):
+    info and report ran out of memory ("fcls: error: out of memory", naming nothing).
+    Refused before any of it is read, with the estimate, exit 2 (held-out trial IV)."""
+    import h5py
+
+    with h5py.File(work / "a.h5", "r") as src, h5py.File(work / "big.h5", "w") as dst:
+        for k, v in src.attrs.items():
+            dst.attrs[k] = v
+        g = dst.create_group("signals")
+        for name, ds in src["signals"].items():
+            d = g.create_dataset(name, shape=(300_000_000,), dtype="f8", chunks=(65536,),
+                                 compression="gzip")
+            d.attrs["units"] = ds.attrs["units"]
+    outs = [a for a in command[1:] if a.endswith((".html", ".toml"))]
+    run_case("memory_limits", work, [command[0], "big.h5", *command[1:]], ["big.h5"], outs,
+             (2,), "as declared) would need about")
+
+
+def test_a_label_with_a_control_character(work):
+    """``--compensator $'a\\nb=coulomb'`` wrote ``out/a<newline>b.h5`` and split the
+    summary line (held-out trial IV): a label names a file and a table cell."""
+    run_case("option_values", work, ["compensate", "a.h5", "--compensator", "a\nb=coulomb",
+                                     "-o", "out"], ["a.h5"], ["out"], (2,), "invalid label")
+
+
 def test_hostile_tally(tmp_path):
     """The counts, from every case's recorded observation (run last in this module):
     written to ``FCLS_RELIABILITY_JSON`` (key ``hostile``, with each case), and every

@@ -239,7 +239,11 @@ def load_spec(path=None, grid=(), ranges=(), random=None, plants=None, params=No
         spec.duration = _num(f"{where}: base.duration", base["duration"], 0.0)
     spec.params = rel(base.get("params"))
     spec.sets = _text_list(f"{where}: base.set", base.get("set", [])) + list(base_sets)
-    for i, sc in enumerate(doc.get("scenario", [])):
+    scenarios = doc.get("scenario", [])
+    if not isinstance(scenarios, list):  # [[scenario]] tables; `scenario = 5` is not one
+        raise UsageError(f"{where}: scenario must be [[scenario]] tables, not "
+                         f"{type(scenarios).__name__} {shown(scenarios)}")
+    for i, sc in enumerate(scenarios):
         if not isinstance(sc, dict):
             raise UsageError(f"{where}: [[scenario]] {i + 1} must be a table")
         _unknown(f"{where}: [[scenario]] {i + 1}", sc, SCENARIO_KEYS)
