@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 OUT := out
 
 .DEFAULT_GOAL := help
-.PHONY: help venv demo sample-data thesis study test test-slow bench bench-short lint format clean wheel
+.PHONY: help venv demo sample-data thesis study test test-slow bench bench-short lint format clean wheel mutation
 
 help: ## List the targets
 	@grep -hE '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
@@ -76,6 +76,16 @@ test: $(STAMP) ## Run the test suite (fast checks; under a few minutes)
 
 test-slow: $(STAMP) ## Run the slow checks (CI runs them after make test)
 	$(PY) -m pytest -q -m slow
+
+MUTSTAMP := $(VENV)/.installed-mutation
+MODULES ?=
+
+$(MUTSTAMP): $(STAMP)
+	$(PY) -m pip install --quiet -e '.[dev,mutation]'
+	@touch $(MUTSTAMP)
+
+mutation: $(MUTSTAMP) ## mutmut over the pure-Python modules: score per module, survivors (long; MODULES=...)
+	$(PY) -m tests.mutation $(MODULES)
 
 bench: $(STAMP) ## Speed and memory benchmark, PASS/FAIL per target; fails if any misses
 	$(PY) -m fcls_cli.bench
