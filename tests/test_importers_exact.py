@@ -149,6 +149,8 @@ def test_load_mapping(tmp_path):
     assert got.rig == {"plant": {"J": 1e-5}, "run": {"sample_rate_hz": 500.0}}
     m.write_text("[run]\nsample_rate_hz = 250.0\n[import]\nrate_hz = 250\n")
     assert load_mapping(m).rig == {"run": {"sample_rate_hz": 250.0}}
+    m.write_text("[import]\nrate_hz = 0.5\n")  # any rate above 0, below 1 Hz too
+    assert load_mapping(m).options == {"rate_hz": 0.5}
     m.write_text("[calibration.v_m]\noffset = 3\n")
     assert load_mapping(m).calibration == {"v_m": (1.0, 3.0)}
     assert load_mapping(m).rig == {} and load_mapping(m).options == {}
@@ -545,3 +547,50 @@ def test_import_file_passes_every_argument(tmp_path):
     log = imp.import_file(src, out, cols, force=True)
     assert log.attrs["title"] == "" and log.attrs["sample_rate_hz"] == 1000.0
     assert log.config["reference"] == {"name": "log"} and log.config["plant"] == {}
+
+
+def test_import_files_messages_and_layout(tmp_path):
+    src = tmp_path / "r.txt"
+    src.write_text("1 2 3\n4 5 6\n7 8 9\n")
+    cols = {"x_m": 0, "v_m": 1, "u": 2}
+    out = tmp_path / "o.h5"
+    assert _err(UsageError, imp.import_files, [], out, cols) == "no input file"
+    assert _err(UsageError, imp.import_files, [src], out, cols, None, None, None, "x") == (
+        "--experiment 'x': choose one of exp_torque, torque_ramps, cosine_position, presliding")
+    assert _err(UsageError, imp.import_files, [src], out, {}) == (
+        "no column map: give --columns or --mapping")
+    assert _err(UsageError, imp.import_files, [src], out, {**cols, "q": 3}) == (
+        "--columns: unknown signal 'q'; importable: t, x_m, v_m, u, v_ref, u_fb, u_comp, "
+        "x_ref, a_ref, force")
+    assert _err(UsageError, imp.import_files, [src], out, cols, {"q": (1.0, 0.0)}) == (
+        "--calibration: unknown signal 'q'; importable: t, x_m, v_m, u, v_ref, u_fb, u_comp, "
+        "x_ref, a_ref, force")
+    assert _err(UsageError, imp.import_files, [src], out, cols, None, None, None, None, "",
+                False, ["plant.a.b=1"]).startswith("--set: unknown key plant.a.b; valid keys")
+    ((path, log),) = imp.import_files([src], out, cols, rate=0.5)
+    assert path == out and log.attrs["sample_rate_hz"] == 0.5
+    assert log.attrs["producer"] == "fcls 0.1.0" and log.run_files is None
+    with pytest.raises(UsageError):
+        imp.import_files([src], out, cols)  # exists; force defaults to False
+    both = imp.import_files([src, src], tmp_path / "b.h5", cols)
+    assert [f["file"] for f in both[0][1].run_files] == [str(src), str(src)]
+    d = tmp_path / "logs"
+    d.mkdir()
+    a_dir, b_dir = tmp_path / "a", tmp_path / "b"
+    a_dir.mkdir(), b_dir.mkdir()
+    (a_dir / "r.txt").write_text(src.read_text())
+    (b_dir / "r.txt").write_text(src.read_text())
+    assert _err(UsageError, imp.import_files, [a_dir / "r.txt", b_dir / "r.txt"], d, cols) == (
+        f"{a_dir / 'r.txt'} and {b_dir / 'r.txt'} would both be written to {d / 'r.h5'}")
+    new = tmp_path / "new"
+    got = imp.import_files([a_dir / "r.txt"], str(new) + "/", cols)
+    assert [p for p, _ in got] == [new / "r.h5"] and (new / "r.h5").exists()
+
+
+def test_read_run_passes_the_delimiter_and_the_signal(tmp_path):
+    p = tmp_path / "d.txt"
+    p.write_text("a|b|c\n1|2|3\n4|5|6\n")
+    r = imp._read_run(p, {"x_m": "a", "v_m": "b", "u": "c"}, {}, "|")
+    assert r.signals["u"].tolist() == [3.0, 6.0] and r.layout == ("columns a, b, c",)
+    assert _err(DataError, imp._read_run, p, {"x_m": "zz"}, {}, "|") == (
+        f"{p}: no column 'zz' for x_m (columns: a, b, c)")

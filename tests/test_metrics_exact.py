@@ -394,6 +394,7 @@ def test_reduction_factor_exact():
     ([0.0011, 0.0013, 0.0012], [1.1, 0.9, 1.3], 0.6),  # ratios ~1e-3
     ([1.7, 2.9, 0.4, 3.3, 2.2], [0.7, 1.9, 1.1, 0.3], 0.5),
     ([0.0, 0.001, 0.002], [1.0, 1.1, 1.2], 0.9),  # bisection from 0 to a small quantile
+    ([0.0, 0.001, 0.002], [1.0, 1.1, 1.2], 0.5),
 ])
 def test_exact_ratio_interval_more_cases(num, den, level):
     test_exact_ratio_interval_against_every_resample(num, den, level)
