@@ -105,7 +105,7 @@ def test_update_from_a_document():
         "f.toml: unknown section [zz]; valid sections: run, plant, controller, sensors, "
         "disturbances, safeguard, reference, compensator")
     assert _err(b.update, {"plant": {"Fc": "x"}}, "f.toml") == (
-        "f.toml: plant.Fc: 'x' is not a valid float")
+        "f.toml: plant.Fc: must be a number, not the string 'x'")  # a TOML value is typed
     # a later layer's reference/compensator keys are merged, not replacing the table
     b.update({"compensator": {"tanh_gain": 5.0}}, "g.toml")
     c = b.build()
@@ -272,7 +272,7 @@ def test_load_toml_and_params(tmp_path):
     b.load_toml(p)
     assert b.build()["seed"] == 3 and b.build()["plant"]["Fc"] == 2.1e-3
     p.write_text("[plant]\nFc = 'x'\n")
-    assert _err(b.load_toml, p) == f"{p}: plant.Fc: 'x' is not a valid float"
+    assert _err(b.load_toml, p) == f"{p}: plant.Fc: must be a number, not the string 'x'"
     q = tmp_path / "params.toml"
     full = "J = 1e-5\nFc = 2e-3\nFs = 3e-3\nvs = 0.01\nsigma0 = 90.0\nsigma1 = 0.1\n" \
            "sigma2 = 1e-4\nKm = 0.15\n"
@@ -296,13 +296,13 @@ def test_load_toml_and_params(tmp_path):
     q.write_text("[plant]\nJ = 1e-5\nFc = 2e-3\nFs = 3e-3\nsigma0 = 90.0\nsigma2 = 1e-4\n"
                  "Km = 0.1\n[not_identified]\nvs = 'no slips'\nsigma1 = 'no data'\nJ = 'x'\n")
     assert _err(b.load_params, q) == (
-        f"{q}: [plant] is missing vs, sigma1 (vs was not identified: no slips; "
-        "sigma1 was not identified: no data; rerun fcls identify with --assume vs=VALUE)")
+        f"{q}: [plant] is missing vs, sigma1: rerun fcls identify with --assume vs=VALUE "
+        "(see [not_identified] in the file for why)")
     q.write_text("[plant]\nJ = 1e-5\nFc = 2e-3\nFs = 3e-3\nsigma0 = 90.0\nsigma1 = 0.1\n"
                  "sigma2 = 1e-4\nKm = 0.1\n[not_identified]\nvs = 'no slips'\n")
     assert _err(b.load_params, q) == (
-        f"{q}: [plant] is missing vs (vs was not identified: no slips; rerun fcls identify "
-        "with --assume vs=VALUE)")
+        f"{q}: [plant] is missing vs: rerun fcls identify with --assume vs=VALUE (see "
+        "[not_identified] in the file for why)")
     q.write_text("not_identified = 'x'\n[plant]\nJ = 1e-5\nFc = 2e-3\nFs = 3e-3\n"
                  "sigma0 = 90.0\nsigma1 = 0.1\nsigma2 = 1e-4\nKm = 0.1\n")
     assert _err(b.load_params, q) == f"{q}: [plant] is missing vs"
@@ -348,8 +348,8 @@ def test_more_builder_edges(tmp_path):
     q.write_text("[plant]\nJ = 1e-5\nFc = 2e-3\nsigma0 = 90.0\nsigma1 = 0.1\nsigma2 = 1e-4\n"
                  "Km = 0.1\n[not_identified]\nvs = 'no slips'\nFs = 'no ramp'\n")
     assert _err(b.load_params, q) == (
-        f"{q}: [plant] is missing Fs, vs (Fs was not identified: no ramp; vs was not "
-        "identified: no slips; rerun fcls identify with --assume Fs=VALUE --assume vs=VALUE)")
+        f"{q}: [plant] is missing Fs, vs: rerun fcls identify with --assume Fs=VALUE "
+        "--assume vs=VALUE (see [not_identified] in the file for why)")
 
 
 def test_reference_name_param():

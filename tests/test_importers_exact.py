@@ -178,7 +178,7 @@ def test_load_mapping(tmp_path):
     ("[import]\nrate_hz = nan\n", "import.rate_hz: must be finite, got nan"),
     ("[import]\ndelimiter = ''\n", "import.delimiter: must be a non-empty string, got ''"),
     ("[import]\ndelimiter = 3\n", "import.delimiter: must be a non-empty string, got 3"),
-    ("[plant]\nFc = 'x'\n", "plant.Fc: 'x' is not a valid float"),
+    ("[plant]\nFc = 'x'\n", "plant.Fc: must be a number, not the string 'x'"),
     ("[import]\nrate_hz = 500\n[run]\nsample_rate_hz = 1000\n",
      "import.rate_hz = 500 and run.sample_rate_hz = 1000 disagree"),
     ("x = \n", "not valid TOML (Invalid value (at line 1, column 5))"),

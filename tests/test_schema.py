@@ -57,7 +57,7 @@ def test_toml_values():
     f = Param("k", float, 0.0)
     v = f.parse(3, "w")
     assert v == 3.0 and type(v) is float
-    assert _msg(f, True) == "s.k: True is not a valid float"
+    assert _msg(f, True) == "s.k: must be a number, not the boolean true"
     i = Param("k", int, 0)
     assert i.parse(4, "w") == 4 and type(i.parse(4, "w")) is int
     v = i.parse(4.0, "w")
