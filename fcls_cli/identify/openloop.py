@@ -38,7 +38,7 @@ MIN_SUBSTEPS, MAX_SUBSTEPS, PRESLIDE_STEP = 20, 400, 0.1  # rad of the preslidin
 # sub-step at most (:func:`resolving_substeps`)
 LEVELS = ("Fc", "Fc_pos", "Fc_neg", "Fs", "Fs_pos", "Fs_neg")  # scaled together per slip
 ALIGN_RANGE = (0.8, 1.25)  # a slip's friction scale (its run's level) is looked for here
-ALIGN_STEP, ALIGN_XTOL = 0.02, 2e-4  # warm-start bracket, brentq's tolerance
+ALIGN_STEP, ALIGN_XTOL = 0.02, 2e-4  # the bracket about 1.0, brentq's tolerance
 ALIGN_TRAVEL, ALIGN_SECANT = 2e-4, 8  # onset matched to this share of the travel; steps
 
 
@@ -178,7 +178,6 @@ class OpenLoopSlips:
         self.windows = [(k0, k1) for _, k0, k1, *_ in self.items]
         self.by_position = True
         self._lp = np.zeros(N_LOAD)
-        self._scale = {}  # slip -> its last aligned friction scale (warm start)
         self.scales = np.full(len(self.items), math.nan)
 
     def _travel(self, i, plant, scale, length=None):
@@ -221,9 +220,9 @@ class OpenLoopSlips:
         each slip's levels (Fc and Fs together) are scaled to start it on time: the root
         of ``late(scale)``, the simulated slip's shortfall of the first fraction's travel at
         the logged moment it passed it (larger for a larger scale), within
-        ``ALIGN_RANGE``, to ``ALIGN_TRAVEL`` of the travel, by secant steps from the last plant's
-        scale (else a bracket and brentq); what is left for vs is the slip's course
-        after its onset.
+        ``ALIGN_RANGE``, to ``ALIGN_TRAVEL`` of the travel, by secant steps from 1.0 (else
+        a bracket and brentq): the root nearest the nominal level, whatever plant was
+        tried before; what is left for vs is the slip's course after its onset.
         """
         travel, t_log = self.items[i][4], self.items[i][5][0]
         target = TRAVEL_FRACTIONS[0] * travel
@@ -240,8 +239,11 @@ class OpenLoopSlips:
             return (target - x_at) / travel
 
         lo, hi = ALIGN_RANGE
-        c0 = self._scale.get(i, 1.0)  # the last plant's scale: a warm start
-        # secant steps from the warm start (a few simulations); a bracket if they fail
+        # always from 1.0, never from the last plant's scale: late(scale) can have more
+        # than one root, and a warm start made the slips' error depend on the order in
+        # which plants were tried (the same vs gave 0.0228 to 0.0278 on a held-out set)
+        c0 = 1.0
+        # secant steps from 1.0 (a few simulations); a bracket if they fail
         x0, f0 = c0, late(c0)
         if not math.isfinite(f0):
             return None
@@ -264,7 +266,6 @@ class OpenLoopSlips:
             scale = self._bracketed(late, c0)
             if scale is None:
                 return None
-        self._scale[i] = scale
         return scale
 
     @staticmethod
