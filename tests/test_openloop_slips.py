@@ -119,6 +119,23 @@ def test_aligned_scales_recover_each_runs_friction_level(tmp_path):
     assert np.ptp(want) > 0.03  # the runs do differ: a fixed level would fail
 
 
+def test_the_slips_error_is_a_function_of_the_plant_alone(tmp_path):
+    """The same plant gives the same error whatever plants were tried before it (the
+    friction scale of each slip is found from 1.0 each time: from the last plant's scale,
+    ``late(scale)``'s other root made the error at one vs run from 0.0228 to 0.0278 on a
+    held-out set, and the search's path decided vs)."""
+    t = F.RIG_LIKE.truth
+    runs = _experiments(tmp_path, t, "low_velocity", 2, 5, 0.03, shape="triangle",
+                        amplitude=0.05, period=6.0, cycles=1)
+    wins = openloop.OpenLoopSlips(runs, t.Km)
+    at = _plant(t)
+    first = wins.errors(at)
+    for vs in (t.vs * 3.0, t.vs / 3.0, t.vs * 1.2):
+        wins.errors(_plant(t, vs=vs))
+        again = wins.errors(at)
+        assert np.array_equal(again, first), (vs, np.max(np.abs(again - first)))
+
+
 @pytest.mark.slow
 def test_vs_with_run_to_run_variation_and_an_odd_first_run(tmp_path):
     """RIG_LIKE, 5 runs of each experiment with 3 % run-to-run friction variation, the
