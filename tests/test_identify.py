@@ -1,6 +1,7 @@
 """``fcls identify`` round trips and ``fcls import`` (seeded simulations of the experiments)."""
 
 import math
+import re
 import tomllib
 
 import numpy as np
@@ -111,12 +112,16 @@ def test_rig_like_round_trip(tmp_path):
     # at the default cosine gain (K = 0.05) the tacho noise of 5 vs, fed back, makes the stick
     # jitter: neither steady sliding nor clean slips near vs, reported, not guessed
     assert "vs" in r.not_identified and "steady sliding" in r.not_identified["vs"]
-    assert "--set controller.K=0.004" in r.not_identified["vs"]  # what to do about it
-    # without vs, Fs is the ramps' peak friction: said to be a lower bound
-    assert "lower bound" in r.estimates["Fs"].caveat
+    # what to do about it (K = 0.005: the gain rule on the Fs matched below; 0.004 on the
+    # ramps' peak bound before session 7)
+    assert re.search(r"--set controller\.K=0\.00[45] or less", r.not_identified["vs"])
+    # without vs, Fs is matched at the slips' best vs, said so, its standard error over the
+    # vs the slips allow (measured: +0.55 %, se 85 %: here they allow 3e-4 to 0.0145 rad/s)
+    assert "do not single out" in r.estimates["Fs"].caveat
+    assert r.estimates["Fs"].std >= abs(rel(r, "Fs")) * r.plant()["Fs"]
     out = tmp_path / "p.toml"
     res = CliRunner().invoke(main, ["identify", *map(str, paths), "-o", str(out)])
-    assert res.exit_code == 0 and "lower bound" in res.output
+    assert res.exit_code == 0 and "do not single out" in res.output
     assert "Fs" in tomllib.loads(out.read_text())["caveats"]
     # given vs, Fs is matched to the breakaway moments by simulation: no caveat
     r2 = identify(paths, assume={"vs": TRUE["vs"]})

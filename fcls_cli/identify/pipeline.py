@@ -31,7 +31,8 @@ from fcls_cli.schema import by_name
 PARAMS = ("J", "Fc", "Fs", "vs", "sigma0", "sigma1", "sigma2", "Km")
 DEFAULT_BAND = 1e-4  # rad: step 2's rest band with an ideal encoder and no sigma0
 SETTLE_EFOLDS = 30.0 # step 1: bristle e-fold distances (Fc/sigma0) to skip after a reversal
-II_ITERATIONS, II_TOL = 8, 0.03  # step 3's correction by simulation: iterations, tolerance
+II_ITERATIONS, II_TOL = 12, 0.03  # step 3's correction by simulation: iterations (8 stopped
+# 0.03 % short on the sample data, where h(vs) is flat), tolerance
 VS_RANGE = (1e-4, 1.0)  # rad/s: where the multiple-shooting fit looks for vs
 SHOOT_NODES, SHOOT_GRID, SHOOT_RAMPS = 9, 41, 2  # Fs(vs) nodes, vs grid, ramps matched
 SHOOT_RUNS = 8  # ... in each of this many runs at most (per direction where Fs differs)
