@@ -300,7 +300,10 @@ def _read_text(path, delimiter):
         raise DataError(f"{path}: empty file, or its first line is blank")
     if delimiter is None:
         delimiter = "," if "," in first else (";" if ";" in first else None)
-    tokens = first.replace(",", " ").replace(";", " ").split()
+    # the first line's fields as the data would be split: split on spaces, "1|2|3" is one
+    # token that is not a number, and the first data row was taken as a header and lost
+    tokens = [x for x in (first.split(delimiter) if delimiter else first.split())
+              if x.strip()]
     try:
         [float(x) for x in tokens]
         header = None

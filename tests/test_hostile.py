@@ -1036,6 +1036,18 @@ def test_delimiters_that_cannot_split_a_row(work, delimiter):
              ["a.csv", "m.toml"], ["i.h5"], (2,), "import.delimiter")
 
 
+@pytest.mark.parametrize("delimiter", ["|", ":"])
+def test_a_headerless_file_keeps_its_first_row(work, delimiter):
+    """With a delimiter other than a comma or a semicolon, the first line "1|2|3|4" was
+    split on spaces, read as one field that is not a number, taken as a header, and the
+    first data row silently dropped (found by the mutation round)."""
+    (work / "p.csv").write_text((work / "a.csv").read_text().replace(",", delimiter))
+    (work / "m.toml").write_text(f'[import]\ndelimiter = "{delimiter}"\n' + MAPPING_COLUMNS)
+    run_case("mapping_values", work, ["import", "p.csv", "--mapping", "m.toml", "-o",
+                                      "i.h5"], ["p.csv", "m.toml"], ["i.h5"], (0,))
+    assert read_log(work / "i.h5").n == 2000
+
+
 def test_a_tab_delimiter_imports(work):
     (work / "tab.csv").write_text((work / "a.csv").read_text().replace(",", "\t"))
     (work / "m.toml").write_text('[import]\ndelimiter = "\\t"\n' + MAPPING_COLUMNS)
