@@ -870,22 +870,15 @@ def identify(paths, experiment=None, assume=None, options=None):
                                          reason=why)}, diagnostics=diag), shot2
             src += f"; {ratio_text}, in the standard error"
         est3 = steps.Estimate("vs", vs, None if se is None else float(se), "rad/s", src)
-        extra = []
+        extra = []  # vs's uncertainty through Fs(vs)
         for i in range(2 if per_direction_fs else 1):
-            f_se = 0.0  # vs's uncertainty through Fs(vs), the levels between experiments
-            if se is not None:
-                slope = (fs_pts[2][i] - fs_pts[0][i]) / (pts[2] - pts[0])
-                f_se = math.hypot(f_se, slope * float(se))
-            if level is not None:  # the low-velocity runs' friction level against the ramps'
-                f_se = math.hypot(f_se, level["tau"] * fs[i])
-            extra.append(f_se)
+            slope = (fs_pts[2][i] - fs_pts[0][i]) / (pts[2] - pts[0])
+            extra.append(abs(slope * float(se)) if se is not None else 0.0)
         if level is not None:
             diag["between_levels"] = level
-        s1, s1_text = sigma1_spread(vs, plant, fs)
-        extra = [math.hypot(a, b) for a, b in zip(extra, s1, strict=True)]
         return (steps.StepResult(3, "vs from low-velocity motion", "ran",
                                  estimates={"vs": est3}, diagnostics=diag),
-                fs_step(fs, extra, "at the step-3 vs" + s1_text))
+                fs_step(fs, extra, "at the step-3 vs", vs, plant, level))
 
     def sigma1_spread(vs, plant, fs):
         """How far the matched Fs moves with sigma1 x/÷ ``SIGMA1_FACTOR`` (per direction).
@@ -911,10 +904,16 @@ def identify(paths, experiment=None, assume=None, options=None):
                      f"{SIGMA1_FACTOR:g} Fs moves by up to " + _per_direction(out, fs)
                      + ", in its standard error")
 
-    def fs_step(fs, extra, at_what, caveat=""):
-        """Step 2's result with ``fs`` (pos, neg) from the ramps' matched breakaway
-        moments; each standard error is the first pass's spread over the ramps with
-        ``extra`` (per direction) added in quadrature."""
+    def fs_step(fs, extra, at_what, vs, plant, level, caveat=""):
+        """Step 2's result with ``fs`` (pos, neg) from the ramps' breakaway moments matched
+        at ``vs`` on ``plant``; each standard error is the first pass's spread over the
+        ramps with, in quadrature, ``extra`` (per direction), sigma1's spread
+        (:func:`sigma1_spread`) and the between-experiments level ``tau`` of ``level``."""
+        s1, s1_text = sigma1_spread(vs, plant, fs)
+        extra = [math.hypot(a, b) for a, b in zip(extra, s1, strict=True)]
+        if level is not None:  # the low-velocity runs' friction level against the ramps'
+            extra = [math.hypot(a, level["tau"] * f) for a, f in zip(extra, fs, strict=False)]
+        at_what += s1_text
         ramps_where = ", ".join(dict.fromkeys(e.path for e, _ in shoot_rows()))
         n_runs = len(dict.fromkeys(e.path for e, _ in shoot_rows()))
         which = (f"the first {SHOOT_RAMPS} breaking ramps'" if n_runs == 1 else
@@ -951,16 +950,12 @@ def identify(paths, experiment=None, assume=None, options=None):
         ends = [f for f in (fs_matched_at(lo, plant), fs_matched_at(hi, plant)) if f]
         extra = [max([abs(f[i] - fs[i]) for f in ends] + [0.0])
                  for i in range(2 if per_direction_fs else 1)]
-        s1, s1_text = sigma1_spread(vs, plant, fs)
         caveat = (f"matched at vs = {vs:.3g} rad/s, the slips' best, which they do not single "
                   f"out; over the vs they allow ({lo:.3g} to {hi:.3g} rad/s: slip error "
                   f"within {VS_ALLOW:g} x the best) Fs moves by up to "
                   + _per_direction(extra, fs) + ", in its standard error")
-        extra = [math.hypot(a, b) for a, b in zip(extra, s1, strict=True)]
-        if level is not None:  # the low-velocity runs' friction level against the ramps'
-            extra = [math.hypot(a, level["tau"] * f) for a, f in zip(extra, fs, strict=False)]
-        return fs_step(fs, extra, f"at vs = {vs:.3g} rad/s (the slips' best)" + s1_text,
-                       caveat=caveat), (vs, lo, hi)
+        return fs_step(fs, extra, f"at vs = {vs:.3g} rad/s (the slips' best)", vs, plant,
+                       level, caveat=caveat), (vs, lo, hi)
 
     def step3_on(ex, rng_):
         s = ex.log.signals
