@@ -302,8 +302,10 @@ def run_health(signals, traces, controller, t_eval, train_curve=None, events=(),
         whole = saturation_fraction(u, u_min, u_max)
         ev = tt[:len(u)] >= t_eval
         f = saturation_fraction(u[ev], u_min, u_max) if np.any(ev) else whole
+        # a run that stopped in its warm-up has no evaluated part: the whole run is judged
+        part = "evaluated part" if np.any(ev) else "run (it has no evaluated part)"
         out.append(Check("saturation", f, th.saturation, f > th.saturation,
-                         f"actuator saturated {100 * f:.1f} % of the evaluated part "
+                         f"actuator saturated {100 * f:.1f} % of the {part} "
                          f"({100 * whole:.1f} % of the whole run, warm-up included) "
                          f"(limit {100 * th.saturation:g} % of the evaluated part)"))
     if "u_comp" in signals:
@@ -313,9 +315,10 @@ def run_health(signals, traces, controller, t_eval, train_curve=None, events=(),
         ev = tt >= t_eval  # as saturation: a compensator still adapting in the warm-up
         f = beyond_range_fraction(uc[ev], u_min, u_max) if np.any(ev) else whole
         peak = float(np.max(np.abs(uc[ev] if np.any(ev) else uc))) if len(uc) else 0.0
+        part = "evaluated part" if np.any(ev) else "run (it has no evaluated part)"
         out.append(Check("beyond_range", f, th.beyond_range, f > th.beyond_range,
                          f"u_comp outside [{u_min:g}, {u_max:g}] V {100 * f:.1f} % of the "
-                         f"evaluated part ({100 * whole:.1f} % of the whole run), peak "
+                         f"{part} ({100 * whole:.1f} % of the whole run), peak "
                          f"{peak:.3g} V (limit {100 * th.beyond_range:g} % of the "
                          "evaluated part)"))
     t = np.asarray(signals["t"], float)

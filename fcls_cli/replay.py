@@ -569,8 +569,9 @@ def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
             raise DataError(f"{weights}: holds no compensator state (/compensator/state)")
         saved = (wlog.state, {"weights_from": str(weights), "sha256": logmod.sha256(weights)})
     cfgs = {v.label: variant_config(base, v, sets) for v in variants}
-    for cfg in cfgs.values():
+    for i, cfg in enumerate(cfgs.values()):
         cfg["replay"]["not_run"] = not_run  # one record, complete in the logs written last
+        cfg["replay"]["order"] = i  # the command's order: a report of the directory keeps it
 
     def refuse(v, reason):
         if explicit:

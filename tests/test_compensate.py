@@ -123,6 +123,11 @@ def test_variants_and_compensator_keys(sine_log, tmp_path):
     assert read_log(out / "lim.h5").config["compensator"]["margin"] == 4.0
     assert read_log(out / "coulomb.h5").config["compensator"]["k"] == 1e-4
     assert read_log(out / "lim.h5").attrs["label"] == "lim"
+    # the command's order is recorded, and a report of the directory keeps it
+    assert [read_log(out / f"{n}.h5").config["replay"]["order"]
+            for n in ("none", "lim", "coulomb")] == [0, 1, 2]
+    from fcls_cli.report.data import expand_inputs
+    assert [p.stem for p in expand_inputs([out])] == ["none", "lim", "coulomb"]
 
 
 def test_open_loop_estimation(sine_log, tmp_path):

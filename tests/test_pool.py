@@ -244,3 +244,15 @@ def test_holdout_edge_cases():
 def test_summary_of_two_runs():
     assert Pooled(1.0, 0.1, 2, 0.5, 0.0).summary("s") == (
         "pooled over 2 runs (random effects; between-run sd 0.5 s)")
+
+
+def test_passivity_condition_says_whether_the_numbers_meet_it():
+    from fcls_cli.identify.pipeline import checks
+
+    p = {"sigma1": 0.06, "sigma2": 1e-4, "Fs": 2.5e-3, "Fc": 2e-3}  # 1e-4 <= 0.015: fails
+    c = checks(p)
+    assert c["passivity"] is False
+    assert c["passivity_condition"] == "sigma2 > sigma1 (Fs - Fc) / Fc: 0.0001 <= 0.015"
+    c = checks(dict(p, sigma2=0.02))
+    assert c["passivity"] is True
+    assert c["passivity_condition"] == "sigma2 > sigma1 (Fs - Fc) / Fc: 0.02 > 0.015"

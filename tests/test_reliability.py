@@ -16,6 +16,7 @@ from fcls_cli.log import read_log
 FCLS = [sys.executable, "-m", "fcls_cli"]
 
 
+@pytest.mark.slow
 def test_make_j2_equals_serial(tmp_path):
     makefile = tmp_path / "Makefile"
     runs = {"a.h5": "--seed 1 --set sensors.tacho_noise=0.05",

@@ -26,7 +26,7 @@ from fcls_cli.metrics import (
 )
 from fcls_cli.replay import compensate, parse_variant
 from fcls_cli.report import make_report
-from fcls_cli.report.data import COMPENSATOR_COLORS, expand_inputs, rank
+from fcls_cli.report.data import COMPENSATOR_COLORS, build_report, expand_inputs, rank
 from tests.conftest import make_config
 
 STAMP = "2000-01-01T00:00:00+00:00"
@@ -336,10 +336,9 @@ def test_interval_endpoints_do_not_move_between_seeds():
 def test_exact_median_distribution_against_every_resample(values):
     """Even and odd counts, with ties: the closed form is the enumeration of all n^n."""
     n = len(values)
-    counts = {}
-    for idx in itertools.product(range(n), repeat=n):
-        m = float(np.median([values[i] for i in idx]))
-        counts[m] = counts.get(m, 0) + 1
+    idx = np.array(list(itertools.product(range(n), repeat=n)))  # every resample, n^n
+    meds, freq = np.unique(np.median(np.asarray(values)[idx], axis=1), return_counts=True)
+    counts = {float(m): int(c) for m, c in zip(meds, freq, strict=True)}
     support, prob = median_distribution(values)
     assert list(support) == pytest.approx(sorted(counts))
     assert list(prob) == pytest.approx([counts[k] / n ** n for k in sorted(counts)], abs=1e-12)
@@ -407,7 +406,7 @@ def test_turnaround_run_reports_the_corner_rule(tmp_path):
     assert "bump, true v" in html  # simulation logs carry the true velocity
     keep = make_report([tmp_path], tmp_path / "k.html", options=MetricOptions(corner="keep"))
     assert all(e.corners for e in keep.scenarios[0].entries)
-    assert "falls inside the evaluated window" in " ".join(keep.scenarios[0].notes)
+    assert "falls inside the window of evaluated reversals" in " ".join(keep.scenarios[0].notes)
     r = CliRunner().invoke(main, ["report", str(tmp_path), "-o", str(tmp_path / "c.html"),
                                   "--corner", "keep", "--ci-level", "0.9", "--seed", "4"])
     assert r.exit_code == 0, r.output
@@ -448,8 +447,9 @@ def test_rows_in_natural_order_and_labels_that_say_which_is_which(tmp_path):
 
 
 def test_colours_fixed_per_compensator(health_logs, tmp_path):
-    one = make_report([health_logs], tmp_path / "1.html")
-    two = make_report([health_logs / "lugre4.h5", health_logs / "none.h5"], tmp_path / "2.html")
+    # the colours are the data layer's (no figures needed to see them)
+    one = build_report([health_logs])
+    two = build_report([health_logs / "lugre4.h5", health_logs / "none.h5"])
     c1 = {e.label: e.color for e in one.scenarios[0].entries}
     c2 = {e.label: e.color for e in two.scenarios[0].entries}
     assert c1["lugre4"] == c2["lugre4"] == COMPENSATOR_COLORS["lugre4"]
@@ -464,9 +464,8 @@ def test_a_variant_keeps_its_colour_whatever_else_is_in_the_report(tmp_path):
           tmp_path / "a" / "t6.h5", label="coulomb-t6")
     write(make_config("run.duration=6", "compensator.tanh_gain=9", compensator="coulomb"),
           tmp_path / "b" / "t9.h5", label="coulomb-t9")
-    one = make_report([tmp_path / "a"], tmp_path / "1.html")
-    two = make_report([tmp_path / "a" / "t6.h5", tmp_path / "b", tmp_path / "a" / "none.h5"],
-                      tmp_path / "2.html")
+    one = build_report([tmp_path / "a"])
+    two = build_report([tmp_path / "a" / "t6.h5", tmp_path / "b", tmp_path / "a" / "none.h5"])
     c1 = {e.label: e.color for e in one.scenarios[0].entries}
     c2 = {e.label: e.color for e in two.scenarios[0].entries}
     assert c1["coulomb-t6"] == c2["coulomb-t6"] and c1["none"] == c2["none"]
@@ -534,6 +533,9 @@ def diverging(tmp_path_factory):
     return d
 
 
+# slow: 680 training periods (about 30 s on 2 cores); the early-stopping rule itself is
+# checked fast in test_report_trial12.py (test_early_stop_may_fall_back_...)
+@pytest.mark.slow
 def test_lfffc_early_stopping_keeps_longer_training_within_tolerance(diverging):
     from fcls_cli.replay import STOP_TOLERANCE
 

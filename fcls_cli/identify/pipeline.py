@@ -1265,8 +1265,10 @@ def checks(p):
     if all(k in p for k in ("sigma1", "sigma2", "Fs", "Fc")) and p["Fc"] > 0:
         rhs = p["sigma1"] * (p["Fs"] - p["Fc"]) / p["Fc"]
         out["passivity"] = bool(p["sigma2"] > rhs)
-        out["passivity_condition"] = (f"sigma2 > sigma1 (Fs - Fc) / Fc: {p['sigma2']:.4g} > "
-                                      f"{rhs:.4g}")
+        # the condition with the numbers and whether they meet it ("<=" where they fail)
+        holds = ">" if out["passivity"] else "<="
+        out["passivity_condition"] = (f"sigma2 > sigma1 (Fs - Fc) / Fc: {p['sigma2']:.4g} "
+                                      f"{holds} {rhs:.4g}")
     if "Fs" in p and "Fc" in p:
         out["Fs_ge_Fc_gt_0"] = bool(p["Fs"] >= p["Fc"] > 0)
     if "J" in p:

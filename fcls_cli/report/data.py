@@ -18,6 +18,7 @@ import zlib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import h5py
 import numpy as np
 
 from fcls_cli import __version__, interrupt
@@ -108,6 +109,7 @@ class RunEntry:
     health: list = field(default_factory=list)  # Check objects (fcls_cli.health)
     factor_ci: tuple | None = None  # bootstrap interval of the factor
     factor_true: float | None = None  # the factor on the true velocity's bumps
+    factor_true_ci: tuple | None = None  # ... and its bootstrap interval
     factor_dir: dict = field(default_factory=dict)  # "+"/"-" -> (factor, lo, hi)
     color: str = "#000000"
     linestyle: str = "-"  # a repeated label's runs differ in line style as well
@@ -242,14 +244,31 @@ def natural_key(path):
             p.suffix)
 
 
+def replay_order(path):
+    """A replay log's place in its ``fcls compensate`` command (``config["replay"]
+    ["order"]``), or None (another log, or one that cannot be read: reading it later
+    says why)."""
+    try:
+        if not Path(path).is_file():  # a FIFO or device named *.h5: never opened here
+            return None
+        with h5py.File(path, "r") as f:
+            cfg = json.loads(f.attrs["config"])
+        order = cfg["replay"]["order"]
+    except Exception:  # noqa: BLE001 - only an ordering hint
+        return None
+    return order if isinstance(order, int) and not isinstance(order, bool) else None
+
+
 def expand_inputs(paths):
-    """Files in the order given; a directory means every ``*.h5`` in it, in natural
-    order (``g1, g3, g10``)."""
+    """Files in the order given; a directory means every ``*.h5`` in it: replays of one
+    ``fcls compensate`` in the order of its command (``--compensator`` as given, the
+    baseline first), other logs after them in natural order (``g1, g3, g10``)."""
     out = []
     for p in paths:
         p = Path(p)
         if p.is_dir():
-            logs = sorted(p.glob("*.h5"), key=natural_key)
+            logs = sorted(p.glob("*.h5"), key=lambda q: (
+                (0, o) if (o := replay_order(q)) is not None else (1, 0), natural_key(q)))
             if not logs:
                 raise DataError(f"{p}: directory holds no logs (*.h5)")
             out += logs
@@ -631,6 +650,10 @@ def build_report(paths, baseline="none", options=None, title="", command="",
                 bt, et = base.stat("bump_true"), e.stat("bump_true")
                 if not e.diverged and bt is not None and et:
                     e.factor_true = bt / et
+                    e.factor_true_ci = bootstrap_ratio_ci(
+                        evaluated_values(base.metrics, "bump_true"),
+                        evaluated_values(e.metrics, "bump_true"), options.level,
+                        options.resamples, options.seed)
                 for d in ("+", "-"):
                     bd, ed = base.stat("bump", direction=d), e.stat("bump", direction=d)
                     if not e.diverged and bd is not None and ed:
@@ -655,11 +678,13 @@ def build_report(paths, baseline="none", options=None, title="", command="",
         sc.window = windows_used([r for e in entries for r in e.metrics["reversals"]
                                   if not r["warmup"]], options)
         sc.has_true = any(e.stat("bump_true") is not None for e in entries)
-        corners = [e.label for e in entries if e.corners]
+        corners = [f"{e.label}: {f'all {n}' if e.corners == n else f'{e.corners} of {n}'}"
+                   for e in entries if e.corners
+                   for n in [len(evaluated_values(e.metrics))]]
         if corners:
             sc.notes.append(
-                "a corner of the reference (a jump of a_ref) falls inside the evaluated "
-                f"window of some reversals of {', '.join(corners)}: their bump may be the "
+                "a corner of the reference (a jump of a_ref) falls inside the window of "
+                f"evaluated reversals ({'; '.join(corners)}): their bump may be the "
                 "corner transient's")
         if any(e.stat("bump") is None for e in entries):
             sc.notes.append("some runs have no complete reversal window: their metrics are "
@@ -727,15 +752,28 @@ def _assign_colors(entries):
     """Each run's fixed colour: a compensator's own (``COMPENSATOR_COLORS``), a variant's
     from its label alone (CRC-32 into ``VARIANT_COLORS``).
 
-    Decision: a colour depends on nothing but the label, so a run has the same colour in
-    every report whatever else is in it; two variants may share a colour (the legend
-    and the table name them), never does a colour move to make room.
+    Decision: a compensator's colour is fixed; a variant's is its label's hash colour,
+    the same in every report, unless another label of the scenario already has that
+    colour: then it takes the next of ``VARIANT_COLORS`` (from its hash) that no other
+    label has, so two lines are never drawn alike (a reviewer found g3 and g10, and two
+    variants of which one sticks and one overcompensates, in one colour). Labels are
+    taken in the order given, so the first keeps its hash colour.
     """
+    owner = {}  # colour -> the label that has it
     for e in entries:
         if e.label in COMPENSATOR_COLORS:
             e.color = COMPENSATOR_COLORS[e.label]
-        else:
-            e.color = VARIANT_COLORS[zlib.crc32(e.label.encode("utf-8")) % len(VARIANT_COLORS)]
+            owner.setdefault(e.color, e.label)
+    n = len(VARIANT_COLORS)
+    for e in entries:
+        if e.label in COMPENSATOR_COLORS:
+            continue
+        start = zlib.crc32(e.label.encode("utf-8")) % n
+        probe = [VARIANT_COLORS[(start + i) % n] for i in range(n)]
+        mine = [c for c, lab in owner.items() if lab == e.label]
+        e.color = mine[0] if mine else next(
+            (c for c in probe if c not in owner), probe[0])
+        owner.setdefault(e.color, e.label)
     # a label given more than once (three lfffc runs of other training lengths): the
     # first keeps its colour, each repeat takes the next colour no run of the scenario
     # has, and a line style of its own (DUPLICATE_STYLES)
@@ -828,6 +866,7 @@ def to_json(report):
                 "path": e.path, "sha256": e.sha256, "factor": e.factor,
                 "factor_ci": list(e.factor_ci) if e.factor_ci else None,
                 "factor_true": e.factor_true,
+                "factor_true_ci": list(e.factor_true_ci) if e.factor_true_ci else None,
                 "factor_by_direction": {d: list(v) for d, v in e.factor_dir.items()},
                 "flagged": e.flags, "health": [asdict(c) for c in e.health],
                 "factor_marks": e.factor_marks, "windows_cut": e.cuts,
@@ -848,7 +887,10 @@ CSV_COLUMNS = ("scenario", "label", "compensator", "family", "median_bump", "bum
                "overshoot", "rms_error", "high_velocity_rms", "stopped", "path", "bump_ci_lo",
                "bump_ci_hi", "factor_ci_lo", "factor_ci_hi", "factor_pos", "factor_neg",
                "bump_true", "factor_true", "flagged", "factor_marks", "windows_cut",
-               "corner_inside", "corner_bump")
+               "corner_inside", "corner_bump", "factor_true_ci_lo", "factor_true_ci_hi",
+               "bump_true_ci_lo", "bump_true_ci_hi", "bump_pos_ci_lo", "bump_pos_ci_hi",
+               "bump_neg_ci_lo", "bump_neg_ci_hi", "factor_pos_ci_lo", "factor_pos_ci_hi",
+               "factor_neg_ci_lo", "factor_neg_ci_hi")
 
 
 def to_csv_rows(report):
@@ -875,4 +917,13 @@ def to_csv_rows(report):
                 "flagged": "; ".join(e.flags), "factor_marks": "; ".join(e.factor_marks),
                 "windows_cut": e.cuts, "corner_inside": e.corners,
                 "corner_bump": e.stat("corner_bump")})
+            row = rows[-1]
+            row["factor_true_ci_lo"], row["factor_true_ci_hi"] = e.factor_true_ci or (None, None)
+            row["bump_true_ci_lo"] = e.stat("bump_true", "ci_lo")
+            row["bump_true_ci_hi"] = e.stat("bump_true", "ci_hi")
+            for d, name in (("+", "pos"), ("-", "neg")):
+                row[f"bump_{name}_ci_lo"] = e.stat("bump", "ci_lo", direction=d)
+                row[f"bump_{name}_ci_hi"] = e.stat("bump", "ci_hi", direction=d)
+                lo_hi = e.factor_dir[d][1:] if d in e.factor_dir else (None, None)
+                row[f"factor_{name}_ci_lo"], row[f"factor_{name}_ci_hi"] = lo_hi
     return rows

@@ -272,6 +272,18 @@ def estimator_traces(sc):
     return _uri(fig)
 
 
+def _log_y(ax):
+    """A log y axis whose tick labels read as plain numbers (``63.5``, not
+    ``6.346x10^1``: a panel spanning less than a decade labels its minor ticks)."""
+    from matplotlib.ticker import FuncFormatter
+
+    ax.set_yscale("log")
+    plain = FuncFormatter(lambda y, _pos: f"{y:.3g}")
+    ax.yaxis.set_major_formatter(plain)
+    ax.yaxis.set_minor_formatter(FuncFormatter(
+        lambda y, _pos: f"{y:.3g}" if f"{y:.3g}"[0] in "125" else ""))
+
+
 def bump_per_period(sc):
     """Reversal bump per reference period, and learning curves of training; flagged
     runs in their own row of panels."""
@@ -287,12 +299,12 @@ def bump_per_period(sc):
     def periods(ax, e, style=None):
         ax.plot(e.plot.period_t, e.plot.period_bump, marker="o", ls=style or e.linestyle,
                 ms=3, color=e.color, label=e.label, gid=e.label)
-        ax.set_yscale("log")
+        _log_y(ax)
 
     def training(ax, e, style=None):
         ax.plot(np.arange(1, len(e.plot.train_bump) + 1), e.plot.train_bump,
                 ls=style or e.linestyle, lw=1.2, color=e.color, label=e.label, gid=e.label)
-        ax.set_yscale("log")
+        _log_y(ax)
 
     a1 = shared[0][0]
     for e in runs:

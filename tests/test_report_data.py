@@ -1,0 +1,678 @@
+"""The report's data layer (``fcls_cli.report.data``) on logs written here, not simulated.
+
+Each log is made directly: a sine reference ``v_ref = A sin(w t)`` (reversals every 1 s)
+and a measured velocity that lags it by a planted bump after each reversal, of a height
+drawn per reversal (seeded). So the bumps, their medians and the factors are known
+before the report computes them, and no numba kernel runs: these tests are fast enough
+for ``make mutation`` to run them once per mutant of ``report/data.py``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import zlib
+
+import h5py
+import numpy as np
+import pytest
+
+from fcls_cli import log as logmod
+from fcls_cli.config import ConfigBuilder
+from fcls_cli.errors import DataError
+from fcls_cli.metrics import MetricOptions, bootstrap_ratio_ci
+from fcls_cli.report import data
+
+RATE = 1000.0
+DURATION = 12.0
+AMPLITUDE = 20.0  # rad/s
+OMEGA = math.pi  # rad/s: period 2 s, reversals at t = 1, 2, ..., 11 s
+RISE = 0.02  # s: the planted bump peaks this long after its reversal
+
+
+def base_config(**sets):
+    """A complete fcls config (the fcls2001 preset, a sine of period 2 s)."""
+    b = ConfigBuilder("fcls2001")
+    b.set(f"run.duration={DURATION:g}")
+    b.set(f"reference.amplitude={AMPLITUDE:g}")
+    b.set(f"reference.omega={OMEGA!r}")
+    for k, v in sets.items():
+        b.set(f"{k.replace('__', '.')}={v}")
+    return b.build()
+
+
+def planted(seed, scale, n=11):
+    """Bump heights per reversal (rad/s): ``scale`` x uniform(0.8, 1.2), seeded."""
+    return scale * np.random.default_rng(seed).uniform(0.8, 1.2, n)
+
+
+def make_log(path, bumps, *, compensator="none", label=None, cfg=None, u_scale=0.5,
+             traces=None, events=(), attrs=None, true_factor=None, duration=DURATION,
+             amplitude=AMPLITUDE):
+    """Write a log whose error after reversal k (at t = k s) peaks at ``bumps[k-1]``.
+
+    ``e = v_ref - v_m = d b_k (s/RISE) exp(1 - s/RISE)`` for ``s = t - k >= 0`` (``d``
+    the reversal's direction: + where v_ref turns positive), so the largest ``|e|``
+    in the window is ``b_k`` at ``s = RISE`` (a sample). ``true_factor``: the true
+    velocity's error is that fraction of the measured one (else no ``v``).
+    """
+    n = int(round(duration * RATE))
+    t = np.arange(n) / RATE
+    v_ref = amplitude * np.sin(OMEGA * t)
+    e = np.zeros(n)
+    for k, b in enumerate(bumps, start=1):
+        d = 1.0 if k % 2 == 0 else -1.0  # sin(pi t) turns negative at odd t
+        s = t - k
+        on = (s >= 0) & (s < 0.9)
+        e[on] += d * b * (s[on] / RISE) * np.exp(1.0 - s[on] / RISE)
+    v_m = v_ref - e
+    cfg = dict(cfg or base_config())
+    cfg["compensator"] = {"name": compensator}
+    signals = {"t": t, "v_ref": v_ref, "x_ref": -AMPLITUDE / OMEGA * np.cos(OMEGA * t),
+               "a_ref": AMPLITUDE * OMEGA * np.cos(OMEGA * t), "v_m": v_m,
+               "x_m": np.cumsum(v_m) / RATE, "u": u_scale * np.sin(OMEGA * t),
+               "u_comp": 0.1 * u_scale * np.sign(v_ref)}
+    signals["u_fb"] = signals["u"] - signals["u_comp"]
+    units = {"t": "s", "v_ref": "rad/s", "x_ref": "rad", "a_ref": "rad/s^2", "v_m": "rad/s",
+             "x_m": "rad", "u": "V", "u_comp": "V", "u_fb": "V"}
+    if true_factor is not None:
+        signals["v"] = v_ref - true_factor * e
+        units["v"] = "rad/s"
+    att = {"source": "simulation", "sample_rate_hz": RATE, "compensator": compensator,
+           "title": f"test log {path.name}", "config": logmod.encode_config(cfg)}
+    if label:
+        att["label"] = label
+    att.update(attrs or {})
+    tr = {k: np.asarray(v, float) for k, v in (traces or {}).items()}
+    log = logmod.Log(attrs=att, signals=signals, units=units, traces=tr,
+                     trace_units=dict.fromkeys(tr, "V"), events=list(events), config=cfg)
+    log.to_hdf5(path, created_utc="2026-01-01T00:00:00+00:00")
+    return path
+
+
+def evaluated(bumps, warmup=0.5):
+    """The planted bumps of the reversals the metrics evaluate (after the warm-up;
+    every reversal's window lies inside the run here but the last one's)."""
+    t_warm = warmup * DURATION
+    return np.array([b for k, b in enumerate(bumps, start=1) if k >= t_warm
+                     and k + 0.5 <= DURATION])
+
+
+def direction_of(k):
+    return "+" if k % 2 == 0 else "-"
+
+
+BASE = planted(1, 2.0)
+GOOD = planted(2, 0.1)
+CLOSE = planted(3, 0.105)
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("report_data")
+    paths = {
+        "none": make_log(d / "none.h5", BASE, true_factor=0.5),
+        "coulomb": make_log(d / "coulomb.h5", GOOD, compensator="coulomb", true_factor=0.25),
+        "lugre1": make_log(d / "lugre1.h5", CLOSE, compensator="lugre1", true_factor=0.25,
+                           traces={"theta1": np.minimum(np.linspace(0.0, 12.0,
+                                                                 int(DURATION * RATE)), 3.0)}),
+    }
+    return d, paths
+
+
+@pytest.fixture(scope="module")
+def report(logs):
+    d, p = logs
+    return data.build_report([p["none"], p["coulomb"], p["lugre1"]], command="fcls report x",
+                             generated_utc="2026-01-01T00:00:00+00:00")
+
+
+def test_planted_bumps_are_what_the_metrics_measure(report):
+    sc = report.scenarios[0]
+    base = sc.entries[0]
+    assert base.label == "none"
+    got = [r["bump"] for r in base.metrics["reversals"] if not r["warmup"]]
+    np.testing.assert_allclose(got, evaluated(BASE), rtol=1e-12)
+    assert [r["t"] for r in base.metrics["reversals"] if not r["warmup"]] == \
+        pytest.approx([6.0, 7.0, 8.0, 9.0, 10.0, 11.0][:len(got)], abs=1e-9)
+
+
+def test_factor_is_the_ratio_of_median_bumps_with_its_interval(report):
+    sc = report.scenarios[0]
+    by = {e.label: e for e in sc.entries}
+    b, g = evaluated(BASE), evaluated(GOOD)
+    assert by["coulomb"].factor == pytest.approx(np.median(b) / np.median(g), rel=1e-12)
+    assert by["none"].factor == pytest.approx(1.0, rel=1e-12)
+    opt = MetricOptions()
+    ci = bootstrap_ratio_ci(list(b), list(g), opt.level, opt.resamples, opt.seed)
+    assert by["coulomb"].factor_ci == pytest.approx(ci, rel=1e-12)
+    assert ci[0] < by["coulomb"].factor < ci[1]
+
+
+def test_factor_per_direction_and_on_the_true_velocity(report):
+    sc = report.scenarios[0]
+    by = {e.label: e for e in sc.entries}
+    ks = [k for k in range(1, 12) if k >= 6 and k + 0.5 <= DURATION]
+    opt = MetricOptions()
+    for d in ("+", "-"):
+        b = [BASE[k - 1] for k in ks if direction_of(k) == d]
+        g = [GOOD[k - 1] for k in ks if direction_of(k) == d]
+        f, lo, hi = by["coulomb"].factor_dir[d]
+        assert f == pytest.approx(np.median(b) / np.median(g), rel=1e-12)
+        assert (lo, hi) == pytest.approx(
+            bootstrap_ratio_ci(b, g, opt.level, opt.resamples, opt.seed), rel=1e-12)
+    # the true velocity's errors are 0.5 and 0.25 of the measured ones
+    assert by["coulomb"].factor_true == pytest.approx(
+        0.5 * np.median(evaluated(BASE)) / (0.25 * np.median(evaluated(GOOD))), rel=1e-9)
+    assert sc.has_true
+    ci = bootstrap_ratio_ci(list(0.5 * evaluated(BASE)), list(0.25 * evaluated(GOOD)),
+                            opt.level, opt.resamples, opt.seed)
+    assert by["coulomb"].factor_true_ci == pytest.approx(ci, rel=1e-9)
+    assert ci[0] < by["coulomb"].factor_true < ci[1]
+
+
+def test_csv_rows_take_each_column_from_its_own_statistic(report):
+    rows = data.to_csv_rows(report)
+    assert [r["label"] for r in rows] == ["none", "coulomb", "lugre1"]
+    assert set(rows[0]) == set(data.CSV_COLUMNS)
+    for r, e in zip(rows, report.scenarios[0].entries, strict=True):
+        s, bd = e.metrics["summary"], e.metrics["by_direction"]
+        assert r["scenario"] == 1 and r["compensator"] == e.compensator
+        assert r["median_bump"] == s["bump"]["median"]
+        assert r["bump_q25"] == s["bump"]["q25"] and r["bump_q75"] == s["bump"]["q75"]
+        assert r["bump_q25"] < r["median_bump"] < r["bump_q75"]
+        assert r["bump_ci_lo"] == s["bump"]["ci_lo"] and r["bump_ci_hi"] == s["bump"]["ci_hi"]
+        assert r["bump_pos"] == bd["+"]["bump"]["median"]
+        assert r["bump_neg"] == bd["-"]["bump"]["median"]
+        assert r["bump_pos"] != r["bump_neg"]
+        assert r["bump_signed"] == s["bump_signed"]["median"]
+        assert r["stuck_time"] == s["stuck_time"]["median"]
+        assert r["overshoot"] == s["overshoot"]["median"]
+        assert r["rms_error"] == e.metrics["rms_error"] > 0
+        assert r["high_velocity_rms"] == e.metrics["high_velocity_rms"]
+        assert r["bump_true"] == s["bump_true"]["median"]
+        assert r["factor"] == e.factor and r["factor_true"] == e.factor_true
+        assert (r["factor_ci_lo"], r["factor_ci_hi"]) == tuple(e.factor_ci)
+        assert r["factor_pos"] == e.factor_dir["+"][0]
+        assert r["factor_neg"] == e.factor_dir["-"][0]
+        assert r["factor_pos"] != r["factor_neg"] or e.label == "none"
+        assert r["stopped"] == "" and r["flagged"] == "" and r["factor_marks"] == ""
+        assert r["windows_cut"] == 0 and r["corner_inside"] == 0
+        assert r["corner_bump"] == s["corner_bump"]["median"] if s.get("corner_bump") else True
+        assert r["path"] == e.path
+        assert (r["factor_true_ci_lo"], r["factor_true_ci_hi"]) == tuple(e.factor_true_ci)
+        assert r["bump_true_ci_lo"] == s["bump_true"]["ci_lo"]
+        assert r["bump_true_ci_hi"] == s["bump_true"]["ci_hi"]
+        for d, name in (("+", "pos"), ("-", "neg")):
+            assert r[f"bump_{name}_ci_lo"] == bd[d]["bump"]["ci_lo"]
+            assert r[f"bump_{name}_ci_hi"] == bd[d]["bump"]["ci_hi"]
+            assert r[f"factor_{name}_ci_lo"] == e.factor_dir[d][1]
+            assert r[f"factor_{name}_ci_hi"] == e.factor_dir[d][2]
+            assert r[f"bump_{name}_ci_lo"] < r[f"bump_{name}_ci_hi"]
+
+
+def test_json_holds_the_runs_and_replaces_non_finite_numbers(report):
+    j = data.to_json(report)
+    json.dumps(j, allow_nan=False)  # strict JSON
+    assert j["command"] == "fcls report x" and j["title"] == "Reversal-bump comparison"
+    assert [i["path"] for i in j["inputs"]] == [e.path for e in report.scenarios[0].entries]
+    sc = j["scenarios"][0]
+    assert sc["index"] == 1 and sc["baseline"] == "none" and sc["flagged"] == {}
+    run = {r["label"]: r for r in sc["runs"]}
+    e = {x.label: x for x in report.scenarios[0].entries}
+    for label in ("none", "coulomb", "lugre1"):
+        assert run[label]["factor"] == e[label].factor
+        assert run[label]["factor_ci"] == list(e[label].factor_ci)
+        assert run[label]["factor_true"] == e[label].factor_true
+        assert run[label]["factor_true_ci"] == list(e[label].factor_true_ci)
+        assert run[label]["factor_by_direction"] == {d: list(v)
+                                                     for d, v in e[label].factor_dir.items()}
+        assert run[label]["summary"] == e[label].metrics["summary"]
+        assert run[label]["by_direction"] == e[label].metrics["by_direction"]
+        assert run[label]["reversals"] == e[label].metrics["reversals"]
+        assert run[label]["sha256"] == logmod.sha256(e[label].path)
+        assert run[label]["family"] == e[label].family
+        assert run[label]["stopped"] is None and run[label]["flagged"] == []
+    assert run["lugre1"]["estimates"] == {"theta1": 3.0}
+    assert run["coulomb"]["estimates"] == {}
+    assert j["options"]["post"] == MetricOptions().post
+    assert j["health_thresholds"]["saturation"] == data.HealthThresholds().saturation
+    assert j["window"] == data.windows_used(
+        [r for x in report.scenarios[0].entries for r in x.metrics["reversals"]
+         if not r["warmup"]], MetricOptions())
+    bad = data.Report(title="t", scenarios=[], inputs=[], version="v", command="c",
+                      generated_utc="g", options=MetricOptions(),
+                      window={"a": math.nan, "b": [math.inf, 1.0], "c": {"d": -math.inf}})
+    assert data.to_json(bad)["window"] == {"a": None, "b": [None, 1.0], "c": {"d": None}}
+
+
+def test_ranking_says_better_only_where_the_interval_does(report, logs):
+    sc = report.scenarios[0]
+    # coulomb and lugre1 differ by 5 % in scale: indistinguishable; both beat none
+    assert len(sc.ranking) == 1
+    text = sc.ranking[0]
+    assert text.startswith("coulomb has the smallest median bump")
+    assert "indistinguishable from lugre1" in text and "none" not in text.split("from")[1]
+    assert "95 % interval" in text and "above 1.05" in text and "5 % practical margin" in text
+    by = {e.label: e for e in sc.entries}
+    opt = MetricOptions()
+    assert data.better(by["coulomb"], by["none"], opt)
+    assert not data.better(by["none"], by["coulomb"], opt)
+    assert not data.better(by["coulomb"], by["lugre1"], opt)
+    only = data.rank([by["coulomb"], by["none"]], opt)
+    assert only == ["coulomb has the smallest median bump of the runs that passed the "
+                    "health checks, better than every other (the 95 % interval of the ratio "
+                    "of median bumps lies above 1.05, the 5 % practical margin)"]
+    assert data.rank([by["coulomb"]], opt) == []
+
+
+def test_every_run_is_healthy_and_described(report):
+    sc = report.scenarios[0]
+    assert sc.healthy == sc.entries and sc.flagged == [] and not sc.has_corners
+    desc = dict(sc.description)
+    assert desc["reference"] == f"sine (amplitude = 20, omega = {OMEGA:g})"
+    assert desc["duration"] == "12 s at 1000 Hz"
+    assert desc["plant"].startswith("lugre: J = 7.8911e-06, Km = 0.16, Fc = 0.0020388")
+    assert "; " not in desc["plant"]  # no per-direction values
+    assert desc["PI"].startswith("K = 0.005, tau_I = 0.01")
+    assert desc["rig effects"] == "none (ideal sensors)"
+    assert sc.notes == [] and report.notes == []
+    assert sc.window == {"pre": 0.1, "end_min": 0.5, "end_max": 0.5, "cut": 0,
+                         "n": 3 * len(evaluated(BASE))}
+    e = sc.entries[2]
+    assert e.compensator == "lugre1" and e.family != "?"
+    assert e.samples == 12000 and e.duration == 12.0 and e.title == "test log lugre1.h5"
+    assert e.color == data.COMPENSATOR_COLORS["lugre1"]
+    assert sc.entries[0].color == data.COMPENSATOR_COLORS["none"]
+
+
+def test_plot_data_is_decimated_from_the_log(report):
+    e = report.scenarios[0].entries[0]
+    p = e.plot
+    assert len(p.env_t) == data.ENVELOPE_BINS
+    per = 12000 // data.ENVELOPE_BINS
+    assert p.env_t[1] - p.env_t[0] == pytest.approx(per / RATE)
+    assert np.all(p.env_lo <= p.env_hi)
+    assert p.env_hi.max() == pytest.approx(max(BASE[k - 1] for k in range(2, 12, 2)), rel=1e-9)
+    assert len(p.comp_v) == len(p.comp_u) == math.ceil(12000 / (12000 // data.SCATTER_POINTS))
+    assert np.all(np.abs(p.near_v) < data.NEAR_ZERO)
+    # the zoom: the baseline's last evaluated reversal, a window of -pre .. +post
+    assert report.scenarios[0].zoom_reversal == pytest.approx(11.0)
+    assert p.zoom_t[0] == pytest.approx(-0.1) and p.zoom_t[-1] == pytest.approx(0.5, abs=2e-3)
+    assert p.windows == {}
+    assert set(p.rev_env) == {"+", "-"}
+    t_, med, q25, q75 = p.rev_env["+"]
+    assert len(t_) == 601 and t_[0] == pytest.approx(-0.1)
+    k = int(round(0.1 * RATE + RISE * RATE))
+    ks = [k_ for k_ in range(6, 12) if direction_of(k_) == "+" and k_ + 0.5 <= DURATION]
+    assert med[k] == pytest.approx(np.median([BASE[j - 1] for j in ks]), rel=1e-9)
+    assert q25[k] <= med[k] <= q75[k]
+    lug = report.scenarios[0].entries[2].plot
+    tt, vv, unit = lug.traces["theta1"]
+    assert unit == "V" and vv[-1] <= 3.0 and len(vv) == math.ceil(12000 / (12000 // 3000))
+
+
+def test_reversal_envelope_matches_percentiles_of_the_windows():
+    t = np.arange(4000) / RATE
+    e = np.sin(7.0 * t) + 0.1 * t
+    from fcls_cli.metrics import Reversal
+
+    revs = [Reversal(t=tr, direction=d, bump=0, bump_signed=0, stuck_time=0, overshoot=0,
+                     rms=0, warmup=w) for tr, d, w in
+            ((0.5, "+", True), (1.0, "+", False), (1.7, "-", False), (2.2, "+", False),
+             (3.0, "-", False), (3.95, "+", False), (0.05, "-", False))]
+    opt = MetricOptions(pre=0.1, post=0.2)
+    env = data.reversal_envelope(t, e, revs, opt)
+    rows = {"+": [e[900:1201], e[2100:2401]], "-": [-e[1600:1901], -e[2900:3201]]}
+    for d, r in rows.items():
+        tau, med, q25, q75 = env[d]
+        np.testing.assert_allclose(tau, np.arange(-100, 201) / RATE)
+        np.testing.assert_allclose(med, np.median(np.vstack(r), axis=0))
+        np.testing.assert_allclose(q25, np.percentile(np.vstack(r), 25, axis=0))
+        np.testing.assert_allclose(q75, np.percentile(np.vstack(r), 75, axis=0))
+    assert data.reversal_envelope(t[:1], e[:1], revs, opt) == {}
+    only_warm = data.reversal_envelope(t, e, revs[:1], opt)
+    assert only_warm == {}
+
+
+def test_decimate_envelope_and_thin():
+    t = np.arange(10) * 1.0
+    y = np.array([3, 1, 4, 1, 5, 9, 2, 6, 5, 3], float)
+    tt, lo, hi = data._decimate_envelope(t, y, bins=5)
+    assert tt is t and lo is y and hi is y  # n <= 2 bins: as it is
+    tt, lo, hi = data._decimate_envelope(t, y, bins=4)
+    np.testing.assert_array_equal(tt, [0, 2, 4, 6])
+    np.testing.assert_array_equal(lo, [1, 1, 5, 2])
+    np.testing.assert_array_equal(hi, [3, 4, 9, 6])
+    tt, lo, hi = data._decimate_envelope(np.arange(11.0), np.arange(11.0), bins=5)
+    np.testing.assert_array_equal(tt, [0, 2, 4, 6, 8])
+    np.testing.assert_array_equal(hi, [1, 3, 5, 7, 9])
+    assert data._thin(10, 3) == slice(None, None, 3)
+    assert data._thin(2, 3) == slice(None, None, 1)
+
+
+def test_inputs_in_the_order_given_and_directories_in_natural_order(tmp_path):
+    for name in ("g10.h5", "g3.h5", "g1.h5", "g100.h5", "a.txt"):
+        (tmp_path / name).write_text("")
+    got = data.expand_inputs([tmp_path / "z.h5", tmp_path, tmp_path / "b.h5"])
+    assert [p.name for p in got] == ["z.h5", "g1.h5", "g3.h5", "g10.h5", "g100.h5", "b.h5"]
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(DataError, match=r"empty: directory holds no logs \(\*\.h5\)"):
+        data.expand_inputs([tmp_path / "empty"])
+    with pytest.raises(DataError, match="^no logs given$"):
+        data.expand_inputs([])
+    assert data.natural_key("run2.h5") == (["run", 2, ""], ".h5")
+    assert sorted(["r10.h5", "r9.h5", "q.h5"], key=data.natural_key) == ["q.h5", "r9.h5",
+                                                                           "r10.h5"]
+
+
+def test_baseline_missing_and_several_scenarios(logs, tmp_path):
+    d, p = logs
+    other = make_log(tmp_path / "other.h5", BASE, compensator="coulomb",
+                     cfg=base_config(plant__Fc_pos=0.0022, sensors__tacho_noise=0.01))
+    rep = data.build_report([p["none"], other], baseline="nosuch")
+    assert len(rep.scenarios) == 2
+    assert rep.notes == ["The logs form 2 scenarios that differ in reference, plant or PI "
+                         "settings; runs are compared only within a scenario."]
+    s1, s2 = rep.scenarios
+    assert s1.differs == [] and s2.index == 2
+    assert s2.differs == ["plant.Fc_pos: 0.0022 here, None in scenario 1",
+                          "sensors.tacho_noise: 0.01 here, 0.0 in scenario 1"]
+    for sc in rep.scenarios:
+        assert sc.notes == ["baseline 'nosuch' is not among this scenario's logs: reduction "
+                            "factors are omitted"]
+        assert all(e.factor is None and e.factor_ci is None for e in sc.entries)
+    desc = dict(s2.description)
+    assert desc["plant"].endswith("; Fc_pos = 0.0022")
+    assert desc["rig effects"] == "tacho_noise = 0.01"
+    # another reference: its own scenario, saying so first
+    moved = make_log(tmp_path / "moved.h5", BASE, amplitude=10.0)
+    rep = data.build_report([p["none"], moved])
+    assert [sc.differs for sc in rep.scenarios] == [[], ["reference: other v_ref samples"]]
+
+
+def test_baseline_by_compensator_name_and_sorted_first(logs, tmp_path):
+    d, p = logs
+    named = make_log(tmp_path / "base.h5", BASE, label="PI only")
+    rep = data.build_report([p["coulomb"], named], baseline="none")
+    sc = rep.scenarios[0]
+    assert [e.label for e in sc.entries] == ["PI only", "coulomb"]
+    assert sc.entries[1].factor == pytest.approx(np.median(evaluated(BASE))
+                                                 / np.median(evaluated(GOOD)), rel=1e-12)
+    rep = data.build_report([p["coulomb"], named], baseline="PI only")
+    assert rep.scenarios[0].entries[0].label == "PI only"
+    assert rep.scenarios[0].entries[0].color == data.VARIANT_COLORS[
+        zlib.crc32(b"PI only") % len(data.VARIANT_COLORS)]
+
+
+def test_a_stopped_run_has_no_factor_and_says_where(logs, tmp_path):
+    d, p = logs
+    stopped = make_log(tmp_path / "stop.h5", GOOD, compensator="coulomb",
+                       events=[{"t": 7.25, "reason": "v_limit"}, {"t": 8.0, "reason": "x"}])
+    rep = data.build_report([p["none"], stopped])
+    e = rep.scenarios[0].entries[1]
+    assert e.diverged == "stopped at t = 7.250 s (v_limit)"
+    assert e.factor is None and e.factor_dir == {} and e.factor_true is None
+    assert e.flagged and data.to_csv_rows(rep)[1]["stopped"] == e.diverged
+    assert e.factor_marks == []
+    assert e.shown_label == "coulomb [flagged]"
+    # a stopped baseline: the note says its factors mean nothing
+    rep = data.build_report([make_log(tmp_path / "sb.h5", BASE,
+                                      events=[{"t": 11.9, "reason": "v_limit"}]),
+                             p["coulomb"]])
+    assert "the baseline run stopped early: factors are not meaningful" in \
+        rep.scenarios[0].notes
+
+
+def test_a_flagged_baseline_marks_every_factor(logs, tmp_path):
+    d, p = logs
+    saturated = make_log(tmp_path / "sat.h5", BASE, u_scale=100.0)  # |u| > 4.8 V mostly
+    rep = data.build_report([saturated, p["coulomb"]])
+    sc = rep.scenarios[0]
+    base, e = sc.entries
+    assert base.flagged and not e.flagged
+    assert sc.baseline_flags == base.flags and sc.baseline_flags
+    assert e.factor_marks == ["baseline flagged"]
+    assert base.factor_marks == ["flagged"]
+    assert sc.notes[0].startswith(f"the baseline run none is flagged ({base.flags[0]}")
+    assert sc.notes[0].endswith("is marked [baseline flagged]")
+    assert sc.ranking == [] and sc.healthy == [e]
+    assert dict(sc.flagged) == {"none": base.flags}
+    row = data.to_csv_rows(rep)[0]
+    assert row["flagged"] == "; ".join(base.flags) and row["factor_marks"] == "flagged"
+    assert data.to_json(rep)["scenarios"][0]["baseline_flagged"] == base.flags
+    cells = base.health_cells
+    assert cells["saturation"][1] is True and cells["saturation"][0] > 0.5
+    assert cells["moved"] is not None
+
+
+def test_repeated_labels_say_which_is_which(logs, tmp_path):
+    d, p = logs
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    a = make_log(tmp_path / "a" / "r.h5", GOOD, compensator="coulomb")
+    b = make_log(tmp_path / "b" / "r.h5", GOOD, compensator="coulomb")
+    rep = data.build_report([p["none"], a, b])
+    labels = [e.label for e in rep.scenarios[0].entries]
+    assert labels == ["none", "coulomb (a/r.h5)", "coulomb (b/r.h5)"]
+    e1, e2 = rep.scenarios[0].entries[1:]
+    assert e1.color == data.COMPENSATOR_COLORS["coulomb"] and e1.linestyle == "-"
+    assert e2.color not in (e1.color, data.COMPENSATOR_COLORS["none"])
+    assert e2.color in data.VARIANT_COLORS and e2.linestyle == data.DUPLICATE_STYLES[0]
+    # the same file twice: numbered
+    rep = data.build_report([p["none"], p["coulomb"], p["coulomb"], p["coulomb"]])
+    labels = [e.label for e in rep.scenarios[0].entries]
+    assert labels[0] == "none" and labels[1].startswith("coulomb (")
+    assert labels[2] == labels[1] + " #2" and labels[3] == labels[1] + " #3"
+    styles = [e.linestyle for e in rep.scenarios[0].entries]
+    assert styles == ["-", "-", data.DUPLICATE_STYLES[0], data.DUPLICATE_STYLES[1]]
+
+
+def test_repeated_labels_named_by_the_compensator_keys_that_differ():
+    e = [data.RunEntry(label="lfffc", compensator="lfffc", family="learning", path=f"/x/{i}.h5",
+                       sha256="", source="", title="", created_utc="", samples=0, duration=0,
+                       events=[], training=None, metrics={}, estimates=[],
+                       config={"compensator": {"name": "lfffc", "gain": g, "n": 3}})
+         for i, g in enumerate((0.1, 0.2, 0.1))]
+    data._unique_labels(e)
+    assert [x.label for x in e] == ["lfffc (gain = 0.1, 0.h5)", "lfffc (gain = 0.2, 1.h5)",
+                                    "lfffc (gain = 0.1, 2.h5)"]
+    e2 = e[:2]
+    for x, g in zip(e2, (True, False), strict=True):
+        x.label = "v"
+        x.config = {"compensator": {"name": "v", "on": g}}
+    data._unique_labels(e2)
+    assert [x.label for x in e2] == ["v (on = true)", "v (on = false)"]
+
+
+def test_replay_provenance_lines():
+    def log(replay, parent):
+        return logmod.Log(attrs={"parent": json.dumps(parent)} if parent else {}, signals={},
+                          units={}, config={"replay": replay} if replay is not None else {})
+    assert data.replay_provenance(log(None, {"path": "p"})) == (None, None, {})
+    assert data.replay_provenance(log({"x": 1}, None)) == (None, None, {})
+    line, assumed, not_run = data.replay_provenance(log(
+        {"parent": {"source": "rig", "run": 2, "runs": 3,
+                    "run_file": {"file": "r2.csv"}},
+         "params": {"path": "params.toml", "sha256": "abc"},
+         "assumed": {"controller.K": 0.005, "controller.delay": True,
+                     "sensors.tacho_noise": 0.0},
+         "not_run": {"lfffc": "no period", 3: 4}},
+        {"path": "rig.h5", "sha256": "def"}))
+    assert line == ("replay of rig log rig.h5 (run 2 of 3, imported from r2.csv, sha256 def) "
+                    "on the plant identified in params.toml (sha256 abc)")
+    assert assumed == ("not stated by the rig log, assumed: controller.K = 0.005, "
+                       "controller.delay = true; sensors ideal: tacho_noise")
+    assert not_run == {"lfffc": "no period", "3": "4"}
+    from fcls_cli.config import SECTIONS
+    every = {f"sensors.{p.name}": 0 for p in SECTIONS["sensors"]}
+    every.update({f"disturbances.{p.name}": 0 for p in SECTIONS["disturbances"]})
+    line, assumed, _ = data.replay_provenance(log(
+        {"parent": {"path": "q.h5"}, "open_loop": True, "assumed": every}, {"note": 1}))
+    assert line == "open-loop estimation on a log q.h5 (sha256 unknown)"
+    assert assumed == ("not stated by the a log, assumed: sensors: none stated, all ideal; "
+                       "disturbances: none stated, none simulated")
+    line, assumed, _ = data.replay_provenance(log({"parent": {"run": None, "runs": 1}},
+                                                  {"path": "s.h5", "sha256": "1"}))
+    assert line == "replay of a log s.h5 (sha256 1) on the plant the log was simulated with"
+    assert assumed is None
+    line, _, _ = data.replay_provenance(log({"parent": "x"}, {"path": "s.h5"}))
+    assert line == "replay of a log s.h5 (sha256 unknown) on the plant the log was simulated " \
+                   "with"
+    line, _, _ = data.replay_provenance(logmod.Log(attrs={"parent": "{"}, signals={}, units={},
+                                                   config={"replay": {"parent": {"run": 1}}}))
+    assert line == "replay of a log ? (run 1 of 1, sha256 unknown) on the plant the log " \
+                   "was simulated with"
+
+
+def test_reference_period_from_the_replay_the_generator_or_the_reversals():
+    from fcls_cli.metrics import Reversal
+
+    def log(cfg):
+        return logmod.Log(attrs={"sample_rate_hz": RATE}, signals={}, units={}, config=cfg)
+    assert data.reference_period(log({"replay": {"period": {"s": 2.5}}})) == \
+        (2.5, "recorded by the replay")
+    for bad in (0.0, -1.0, True, "2"):
+        assert data.reference_period(log({"replay": {"period": {"s": bad}}}))[0] != bad or \
+            bad is True
+    got = data.reference_period(log(base_config()))
+    assert got[0] == pytest.approx(2.0) and got[1] == "the sine generator"
+    revs = [Reversal(t=t, direction="+", bump=0, bump_signed=0, stuck_time=0, overshoot=0,
+                     rms=0) for t in (1.0, 2.5, 4.0, 5.0)]
+    assert data.reference_period(log({}), revs) == (3.0, "the reversals' spacing")
+    assert data.reference_period(log({}), revs[:2]) == (None, "")
+
+
+def test_small_helpers():
+    assert data._value(True) == "true" and data._value(False) == "false"
+    assert data._value(0.5) == "0.5" and data._value(3) == "3" and data._value("a") == "a"
+    assert data._unit("1") == "" and data._unit(None) == "" and data._unit("") == ""
+    assert data._unit("V") == "V"
+    assert data._sha("ab") == "sha256 ab" and data._sha("") == "sha256 unknown"
+    assert data._diff({"a": 1, "b": {"c": 2}}, {"a": 1, "b": {"c": 3}, "d": 4}) == [
+        "b.c: 3 here, 2 in scenario 1", "d: 4 here, None in scenario 1"]
+    assert data.same_reference(np.array([1.0, 2.0, 3.0]), np.array([1.0, 2.0]))
+    assert not data.same_reference(np.array([1.0, 2.0]), np.array([1.0, 2.5]))
+    assert not data.same_reference(np.array([]), np.array([1.0]))
+    assert data.windows_used([], MetricOptions(pre=0.2, post=0.4)) == {
+        "pre": 0.2, "end_min": 0.4, "end_max": 0.4, "cut": 0, "n": 0}
+    assert data.windows_used([{"window_end": 0.3, "cut": True}, {"window_end": 0.45}],
+                             MetricOptions()) == {"pre": 0.1, "end_min": 0.3,
+                                                  "end_max": 0.45, "cut": 1, "n": 2}
+
+
+def test_run_entry_texts():
+    e = data.RunEntry(label="l", compensator="lfffc", family="learning", path="p", sha256="",
+                      source="", title="", created_utc="", samples=0, duration=0, events=[],
+                      training={"train_periods": 150}, metrics={
+                          "summary": {"bump": {"median": 2.0}},
+                          "by_direction": {"+": {"bump": {"median": 1.0}}, "-": {}}},
+                      estimates=[], config={})
+    assert e.trained_text == "trained 150 periods"
+    e.training = {"train_periods": 150, "stopped": {"t": 12.5, "period": 4, "reason": "r"}}
+    assert e.trained_text == "training of 150 periods stopped at t = 12.500 s (period 4: r)"
+    e.training = None
+    assert e.trained_text == "trained 0 periods"
+    assert e.stat("bump") == 2.0 and e.stat("bump", direction="+") == 1.0
+    assert e.stat("bump", direction="-") is None and e.stat("rms") is None
+    assert e.stat("bump", "q25") is None
+    assert not e.flagged and e.shown_label == "l" and e.diverged is None
+    assert set(e.health_cells) == {"saturation", "beyond_range", "estimate trend",
+                                   "estimate growth", "learning curve", "bump trend", "moved"}
+    assert all(v is None for v in e.health_cells.values())
+    C = data.failures.__globals__["Check"]
+    e.health = [C("estimate theta1", 0.3, 0.1, True, "theta1 trend"),
+                C("estimate theta2", 0.5, 0.1, False, "theta2 ok"),
+                C("growth theta1", 2.0, 100.0, False, "g"), C("other", 1.0, 1.0, True, "o")]
+    cells = e.health_cells
+    assert cells["estimate trend"] == (0.3, True)  # a failed one outranks a larger value
+    assert cells["estimate growth"] == (2.0, False)
+    assert e.flags == ["theta1 trend", "o"] and e.shown_label == "l [flagged]"
+
+
+def entry(label):
+    return data.RunEntry(label=label, compensator="coulomb", family="static", path=label,
+                         sha256="", source="", title="", created_utc="", samples=0,
+                         duration=0, events=[], training=None, metrics={}, estimates=[],
+                         config={})
+
+
+def hash_colour(label):
+    return data.VARIANT_COLORS[zlib.crc32(label.encode("utf-8")) % len(data.VARIANT_COLORS)]
+
+
+def test_labels_whose_colours_collide_are_drawn_apart():
+    # g3 and g10 hash to one colour (a reviewer saw them alike): the first keeps it
+    assert hash_colour("g3") == hash_colour("g10")
+    es = [entry(x) for x in ("none", "g3", "g10", "coulomb", "g3")]
+    data._assign_colors(es)
+    c = [e.color for e in es]
+    assert c[0] == data.COMPENSATOR_COLORS["none"] and c[3] == data.COMPENSATOR_COLORS["coulomb"]
+    assert c[1] == hash_colour("g3")
+    n = len(data.VARIANT_COLORS)
+    start = zlib.crc32(b"g10") % n
+    assert c[2] == data.VARIANT_COLORS[(start + 1) % n] != c[1]  # the next free one
+    assert c[4] not in c[:4] and es[4].linestyle == data.DUPLICATE_STYLES[0]  # a repeat
+    alone = [entry("g10")]
+    data._assign_colors(alone)
+    assert alone[0].color == hash_colour("g10")  # without g3: its own colour
+
+
+def corner_log(path, before, compensator="none"):
+    """A log whose a_ref jumps 0.05 s before the reversals in ``before`` (inside their
+    pre-window: the corner stays in the window)."""
+    make_log(path, BASE, compensator=compensator)
+    with h5py.File(path, "r+") as f:
+        t = f["signals/t"][:]
+        a = f["signals/a_ref"][:]
+        for k in before:
+            a[t >= k - 0.05] += 40.0 * (-1) ** k  # a jump of about a third of max |a_ref|
+        f["signals/a_ref"][...] = a
+    return path
+
+
+def test_the_corner_note_counts_the_reversals(tmp_path):
+    ks = [k for k in range(6, 12) if k + 0.5 <= DURATION]
+    rep = data.build_report([corner_log(tmp_path / "none.h5", ks),
+                             corner_log(tmp_path / "c.h5", ks[:2], "coulomb")])
+    sc = rep.scenarios[0]
+    assert [e.corners for e in sc.entries] == [len(ks), 2]
+    assert ("a corner of the reference (a jump of a_ref) falls inside the window of "
+            f"evaluated reversals (none: all {len(ks)}; coulomb: 2 of {len(ks)}): their "
+            "bump may be the corner transient's") in sc.notes
+    assert sc.has_corners
+
+
+def test_replays_in_their_commands_order(tmp_path):
+    for i, name in enumerate(("none", "zeta", "alpha")):
+        cfg = base_config()
+        cfg["replay"] = {"order": i}
+        make_log(tmp_path / f"{name}.h5", BASE, cfg=cfg)
+    make_log(tmp_path / "g10.h5", BASE)
+    make_log(tmp_path / "g9.h5", BASE)
+    cfg = base_config()
+    cfg["replay"] = {"order": True}  # not an order
+    make_log(tmp_path / "b.h5", BASE, cfg=cfg)
+    (tmp_path / "broken.h5").write_bytes(b"not hdf5")
+    assert [p.stem for p in data.expand_inputs([tmp_path])] == [
+        "none", "zeta", "alpha", "b", "broken", "g9", "g10"]
+    assert data.replay_order(tmp_path / "zeta.h5") == 1
+    assert data.replay_order(tmp_path / "b.h5") is None
+    assert data.replay_order(tmp_path / "broken.h5") is None
+    assert data.replay_order(tmp_path) is None
+
+
+def test_saturation_of_a_run_with_no_evaluated_part_says_so():
+    from fcls_cli.health import run_health
+
+    t = np.arange(100) / RATE
+    sig = {"t": t, "v_ref": np.ones(100), "v_m": np.ones(100), "u": np.full(100, 5.0),
+           "u_comp": np.zeros(100)}
+    sat, beyond = run_health(sig, {}, {}, t_eval=1.0)[:2]  # stopped before the warm-up ended
+    assert sat.name == "saturation" and sat.failed and sat.value == 1.0
+    assert sat.text.startswith("actuator saturated 100.0 % of the run (it has no evaluated "
+                               "part) (100.0 % of the whole run")
+    assert beyond.text.startswith("u_comp outside [-4.8, 4.8] V 0.0 % of the run (it has no "
+                                  "evaluated part)")
+    sat = run_health(sig, {}, {}, t_eval=0.05)[0]
+    assert sat.text.startswith("actuator saturated 100.0 % of the evaluated part")
