@@ -18,6 +18,7 @@ from pathlib import Path
 from fcls_cli.compensators import COMPENSATORS
 from fcls_cli.errors import UsageError
 from fcls_cli.log import decode_config, encode_config
+from fcls_cli.model.friction import SUBSTEP_TOL
 from fcls_cli.references import REFERENCES
 from fcls_cli.schema import Param, apply_values, by_name, defaults, shown, unknown_key_error
 
@@ -48,7 +49,10 @@ PLANT = (
           choices=("lugre", "coulomb", "coulomb_viscous", "static", "stribeck")),
     Param("integrator", str, "exact", "", "plant integrator: exact (stable) or euler (naive)",
           choices=("exact", "euler")),
-    Param("substeps", int, 20, "", "integrator sub-steps per sample", low=1, high=10000),
+    Param("substeps", int, 20, "", "integrator sub-steps per sample (the most, with "
+          "substep_tol > 0)", low=1, high=10000),
+    Param("substep_tol", float, SUBSTEP_TOL, "", "LuGre sub-step error tolerance per sample, as a "
+          "torque relative to Fs (0: always `substeps` equal sub-steps)", low=0.0, high=1.0),
 )
 
 CONTROLLER = (

@@ -57,14 +57,33 @@ def test_naive_euler_diverges_and_exact_does_not():
 
 
 def test_converges_with_substeps():
-    # The error against the finest run shrinks as sub-steps are added (consistency).
-    fine = simulate(make_config("run.duration=3.6", "plant.substeps=160")).signals["v"]
-    errs = [np.max(np.abs(simulate(make_config("run.duration=3.6", f"plant.substeps={n}"))
-                          .signals["v"] - fine)) for n in (5, 10, 20)]
+    # The fixed scheme (substep_tol = 0): the error against the finest run shrinks as
+    # sub-steps are added (consistency).
+    def v(n):
+        return simulate(make_config("run.duration=3.6", "plant.substep_tol=0",
+                                    f"plant.substeps={n}")).signals["v"]
+
+    fine = v(160)
+    errs = [np.max(np.abs(v(n) - fine)) for n in (5, 10, 20)]
     assert errs[0] > errs[1] > errs[2]
     # at least first order, observed about second order: measured errs[0] / errs[2] = 11.1
     # (0.0413, 0.0127, 0.0037 rad/s); bound 8 (was 4)
     assert errs[2] < errs[0] / 8
+
+
+def test_adaptive_substeps_against_the_fixed_scheme():
+    # The default (one Rosenbrock step per sample where step doubling accepts it) against
+    # the fixed 20 and 160 sub-steps; bit-identical from run to run.
+    def v(*sets):
+        return simulate(make_config("run.duration=3.6", *sets)).signals["v"]
+
+    adaptive = v()
+    assert np.array_equal(adaptive, v())
+    fixed, fine = v("plant.substep_tol=0"), v("plant.substep_tol=0", "plant.substeps=160")
+    # measured 0.003724 (adaptive) and 0.003723 (fixed 20) rad/s from the 160-sub-step run
+    # (the worst error is at the start-up breakaway, where both take the 20 sub-steps)
+    assert np.max(np.abs(adaptive - fine)) <= 1.2 * np.max(np.abs(fixed - fine))
+    assert not np.array_equal(adaptive, fixed)  # tolerance 0 is the fixed scheme
 
 
 def test_metrics_of_default_run_are_deterministic():

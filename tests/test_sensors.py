@@ -75,6 +75,7 @@ EXPLICIT_DEFAULTS = ("sensors.tacho_quantisation=0", "sensors.velocity_source=ta
 @pytest.mark.parametrize("name", list(BEFORE))
 def test_defaults_unchanged(name):
     sets, kw, expect = BEFORE[name]
+    sets = ("plant.substep_tol=0", *sets)  # the fixed sub-steps of c675296's integrator
     _, s = run(*sets, duration=2, **kw)
     for key, (total, square, last) in expect.items():
         a = s[key]

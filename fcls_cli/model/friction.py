@@ -26,7 +26,11 @@ P_FC_P, P_FC_N, P_FS_P, P_FS_N = 4, 5, 6, 7
 P_VS_P, P_VS_N, P_S2_P, P_S2_N = 8, 9, 10, 11
 P_MODEL, P_INTEG, P_NSUB = 12, 13, 14
 P_DRIFT_KIND, P_DRIFT_AMT, P_DRIFT_TAU = 15, 16, 17
-N_PLANT = 18
+P_TOL = 18  # adaptive sub-step tolerance (``plant.substep_tol``; 0: fixed sub-steps)
+N_PLANT = 19
+# ``plant.substep_tol`` when a plant dict does not give it (an older configuration, an
+# identified plant); the schema's default (``config.PLANT``)
+SUBSTEP_TOL = 1e-4
 
 MODEL_LUGRE, MODEL_COULOMB, MODEL_COULOMB_VISCOUS, MODEL_STATIC, MODEL_STRIBECK = 0, 1, 2, 3, 4
 MODELS = {
@@ -102,6 +106,8 @@ def pack(plant):
     p[P_MODEL] = MODELS[plant["model"]]
     p[P_INTEG] = INTEGRATORS[plant["integrator"]]
     p[P_NSUB] = plant["substeps"]
+    tol = plant.get("substep_tol")
+    p[P_TOL] = SUBSTEP_TOL if tol is None else tol
     return p
 
 

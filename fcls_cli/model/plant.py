@@ -18,6 +18,14 @@ Both eigenvalues have negative real parts for any positive parameters
 (trace < 0, det = (sigma2 alpha + sigma0)/J > 0), so the update is stable at
 any step size. ``z`` is kept inside the invariant set ``|z| <= Fs/sigma0``.
 
+Sub-steps are spent only where needed (``plant.substep_tol > 0``, the default): each
+sample is first tried as one exponential Rosenbrock step (the linearisation with the
+full Jacobian, exact at the bristle's fixed point, :func:`_lugre_rosenbrock`), its local
+error estimated by step doubling (:func:`_lugre_sample`); where the estimate exceeds
+the tolerance, the velocity changes sign, or ``z`` would leave the bound (reversals,
+breakaway), the sample takes the ``plant.substeps`` frozen-``alpha`` sub-steps above.
+``substep_tol = 0`` is the fixed scheme alone.
+
 The static models (Coulomb, viscous, stiction, Stribeck) are integrated
 exactly between velocity zero crossings (linear in ``v`` with the level
 frozen per sub-step), with a stick phase while ``|T| <= Fs`` (Karnopp-like).
@@ -50,6 +58,7 @@ from fcls_cli.model.friction import (
     P_NSUB,
     P_S0,
     P_S1,
+    P_TOL,
     breakaway_level,
     direction_params,
     sliding_level,
@@ -305,14 +314,126 @@ def friction_now(p, st, T, scale):
     return (level if v > 0.0 else -level) + s2 * v
 
 
+# Smallest |det A| of a Rosenbrock step, relative to the size of its terms.
+DET_MIN = 1e-8
+
+
+@nb.njit(cache=True)
+def _lugre_rosenbrock(p, x, v, z, T, h, scale):
+    """One exponential Rosenbrock-Euler step of the LuGre plant over ``h`` (``v != 0``).
+
+    The right-hand side ``f(v, z)`` is replaced by its linearisation at the start,
+    ``f(y0) + A (y - y0)`` with the full Jacobian ``A`` (``alpha``'s dependence on ``v``
+    included), and that affine system is solved exactly (2x2 matrix exponential): second
+    order, and exact for the bristle at its fixed point while the stick accelerates in
+    steady sliding (``alpha' z = 1`` there), where a frozen ``alpha`` lags. Returns
+    ``(x1, v1, z1, ok)``; ``ok`` is False where ``A`` is (nearly) singular
+    (``DET_MIN``).
+    """
+    J = p[P_J]
+    s0 = p[P_S0]
+    s1 = p[P_S1]
+    fc, fs, vs, s2 = direction_params(p, v, scale)
+    av = abs(v)
+    r = av / vs
+    e = math.exp(-r * r)
+    g = fc + (fs - fc) * e
+    alpha = s0 * av / g
+    dg = -2.0 * (fs - fc) * e * r / vs  # d g / d|v|
+    dalpha = s0 * (g - av * dg) / (g * g)  # d alpha / d|v|
+    if v < 0.0:
+        dalpha = -dalpha
+    fz = v - alpha * z
+    fv = (T - s2 * v - s0 * z - s1 * fz) / J
+    a21 = 1.0 - dalpha * z
+    a22 = -alpha
+    a11 = -(s2 + s1 * a21) / J
+    a12 = -(s0 + s1 * a22) / J
+    det = a11 * a22 - a12 * a21
+    # a21 = 1 - alpha' z cancels at the bristle's fixed point (alpha' z = 1 with g flat):
+    # det is then known only to the rounding of its terms before that cancellation, and
+    # with sigma2 = 0 it vanishes (a singular A): refused, the frozen sub-steps take over
+    if not abs(det) > DET_MIN * (abs(a11 * a22) + abs(a12) * (1.0 + abs(dalpha * z))):
+        return x, v, z, False
+    # d = y0 - y_eq = A^-1 f0, A^-1 = [[a22, -a12], [-a21, a11]] / det
+    d1 = (a22 * fv - a12 * fz) / det
+    d2 = (-a21 * fv + a11 * fz) / det
+    e11, e12, e21, e22 = _expm2(a11, a12, a21, a22, h)
+    v1 = v - d1 + e11 * d1 + e12 * d2
+    z1 = z - d2 + e21 * d1 + e22 * d2
+    r1 = (e11 - 1.0) * d1 + e12 * d2
+    r2 = e21 * d1 + (e22 - 1.0) * d2
+    # x(h) = x + v_eq h + [A^-1 (E - I) d]_v
+    x1 = x + (v - d1) * h + (a22 * r1 - a12 * r2) / det
+    return x1, v1, z1, True
+
+
+@nb.njit(cache=True)
+def _lugre_sample(p, st, T, t, dt, scale, tol, load_fn, lp, km, u):
+    """Try the whole sample ``dt`` as one step; return 0 if accepted, else sub-steps.
+
+    The step is :func:`_lugre_rosenbrock`, its local error estimated by step doubling:
+    the sample in one step (``y_1``) and in two halves (``y_2``, the load torque taken
+    again at mid-sample), their difference as a torque relative to ``Fs``,
+
+        E = max(J |v_2 - v_1| / dt, sigma0 |z_2 - z_1|) / Fs
+
+    (a velocity error ``dv`` over a sample is the torque ``J dv / dt``, a bristle error
+    ``dz`` the torque ``sigma0 dz``). For a second-order step ``E`` is three times
+    ``y_2``'s error, for a first-order one (a load held over the step) once. ``y_2`` is
+    accepted (``st`` set, return 0) when ``E <= tol``, ``v`` keeps one sign, nonzero, at
+    the four points, and ``|z|`` stays within the bound (``Z_TOL``). Otherwise ``st`` is
+    untouched and ``plant.substeps`` (the frozen-``alpha`` sub-steps) are returned.
+    """
+    nsub = int(p[P_NSUB])
+    fsmax = max(p[P_FS_P], p[P_FS_N]) * scale
+    x, v, z = st[0], st[1], st[2]
+    if not (fsmax > 0.0 and v != 0.0):
+        return nsub
+    xc, vc, zc, ok = _lugre_rosenbrock(p, x, v, z, T, dt, scale)
+    if not (ok and v * vc > 0.0):
+        return nsub
+    h = 0.5 * dt
+    xm, vm, zm, ok = _lugre_rosenbrock(p, x, v, z, T, h, scale)
+    if not (ok and v * vm > 0.0):
+        return nsub
+    tm = km * u - load_fn(lp, t + h, xm, vm)
+    x1, v1, z1, ok = _lugre_rosenbrock(p, xm, vm, zm, tm, h, scale)
+    if not (ok and v * v1 > 0.0):
+        return nsub
+    zmax = fsmax / p[P_S0]
+    if abs(z1) > zmax * (1.0 + Z_TOL) or abs(zm) > zmax * (1.0 + Z_TOL):
+        return nsub
+    err = max(p[P_J] * abs(v1 - vc) / dt, p[P_S0] * abs(z1 - zc)) / fsmax
+    if not err <= tol:  # (a NaN estimate refines too)
+        return nsub
+    if abs(z1) > zmax:  # within Z_TOL: clip, as in :func:`_lugre_sub`
+        z1 = zmax if z1 > 0.0 else -zmax
+    st[0], st[1], st[2] = x1, v1, z1
+    return 0
+
+
 @nb.njit(cache=True)
 def plant_step(p, st, u, t, dt, scale, load_fn, lp):
-    """Advance the state ``st = [x, v, z, projections]`` over ``dt`` with ``u`` (V) held."""
+    """Advance the state ``st = [x, v, z, projections]`` over ``dt`` with ``u`` (V) held.
+
+    The exact LuGre integrator with ``plant.substep_tol > 0`` first tries the whole
+    sample as one sub-step (:func:`_lugre_sample`, its error estimate against the
+    tolerance), else takes the sub-steps that estimate asks for (at most
+    ``plant.substeps``); with ``substep_tol = 0``, and for every other model and
+    integrator, ``plant.substeps`` equal sub-steps.
+    """
     nsub = int(p[P_NSUB])
-    h = dt / nsub
     model = int(p[P_MODEL])
     euler = int(p[P_INTEG]) == INTEG_EULER
     km = p[P_KM]
+    tol = p[P_TOL]
+    if model == MODEL_LUGRE and not euler and tol > 0.0:
+        T = km * u - load_fn(lp, t, st[0], st[1])
+        nsub = _lugre_sample(p, st, T, t, dt, scale, tol, load_fn, lp, km, u)
+        if nsub == 0:
+            return
+    h = dt / nsub
     for j in range(nsub):
         T = km * u - load_fn(lp, t + j * h, st[0], st[1])
         if model == MODEL_LUGRE:
