@@ -3,7 +3,8 @@
 Measures (issue targets in brackets):
 
 1. the default 20-s scenario against the Radau reference of the same closed
-   loop [>= 100x faster] and against real time [>= 200x], with its accuracy;
+   loop [>= 1000x faster, issue #14] and against real time [>= 200x; also with the log written,
+   as ``fcls simulate -o`` does: >= 200x, issue #14 asks 1000x], with its accuracy;
 2. a batch of 1,000 runs with perturbed plant parameters [< 60 s, < 2 GB];
 3. each compensator's cost relative to the PI-only run [<= 1.5x];
 4. identify on the sample data [< 10 s] and on 40 rig-like logs of 3-12 s [< 60 s].
@@ -54,9 +55,15 @@ def bench_single(repeat=7, radau_seconds=None):
     (the short form) and compare per simulated second; the fast loop always runs the
     whole 20-s scenario.
     """
+    import tempfile
+
+    from fcls_cli.runner import run_simulation
+
     cfg = ConfigBuilder().build()
     simulate(cfg)  # warm (load the compiled kernels)
     t_fast = _best(lambda: simulate(cfg), repeat)
+    with tempfile.TemporaryDirectory() as tmp:  # as `fcls simulate -o`: the log written
+        t_log = _best(lambda: run_simulation(cfg, f"{tmp}/run.h5", force=True), repeat)
     fast = simulate(cfg).signals
     duration = cfg["run"]["duration"]
     n = len(fast["t"])
@@ -73,6 +80,7 @@ def bench_single(repeat=7, radau_seconds=None):
         "fast_s": t_fast, "radau_s": t_ref, "radau_samples": m,
         "speedup_vs_radau": (t_ref / m) / (t_fast / n),
         "realtime_factor": duration / t_fast,
+        "with_log_s": t_log, "realtime_factor_with_log": duration / t_log,
         "worst_error_over_bump": worst / bump,
         "median_bump_rel_error": abs(float(np.median(bumps_fast)) - bump) / bump,
     }
@@ -246,8 +254,10 @@ def rows_of(res, runs, logs):
     rows = [
         Row("default 20-s scenario, s", s["fast_s"], "max", 0.100, "{:.4f}"),
         Row(f"speed-up vs Radau (first {s['radau_samples'] / 1000:g} s, per second)",
-            s["speedup_vs_radau"], "min", 100.0, "{:.0f}"),
+            s["speedup_vs_radau"], "min", 1000.0, "{:.0f}"),
         Row("real-time factor", s["realtime_factor"], "min", 200.0, "{:.0f}"),
+        Row("real-time factor including writing the log", s["realtime_factor_with_log"], "min",
+            200.0, "{:.0f}"),
         Row("worst |v_m - v_Radau| / reversal bump", s["worst_error_over_bump"], "max", 0.01,
             "{:.4f}", timing=False),
         Row("median reversal bump vs Radau, relative error", s["median_bump_rel_error"], "max",

@@ -13,7 +13,8 @@ from fcls_cli import bench
 
 GOOD = {
     "single": {"fast_s": 0.055, "radau_s": 17.6, "radau_samples": 20000,
-               "speedup_vs_radau": 318.0, "realtime_factor": 362.0,
+               "speedup_vs_radau": 1422.0, "realtime_factor": 362.0,
+               "with_log_s": 0.08, "realtime_factor_with_log": 250.0,
                "worst_error_over_bump": 0.003, "median_bump_rel_error": 0.0008},
     "compensators": {"none_s": 0.055, "ratio_to_none": {"none": 1.0, "fixed": 1.01,
                                                         "lugre4": 1.17}},
@@ -49,15 +50,16 @@ def test_all_rows_pass(monkeypatch, capsys, tmp_path):
     assert bench.main(["--json", str(tmp_path / "b.json")]) == 0
     out = capsys.readouterr().out.splitlines()
     rows = [line for line in out if line.startswith(("PASS", "FAIL"))]
-    assert len(rows) == 14 and all(r.startswith("PASS") for r in rows)
-    assert out[-1] == "bench: 14 of 14 rows pass"
+    assert len(rows) == 15 and all(r.startswith("PASS") for r in rows)
+    assert out[-1] == "bench: 15 of 15 rows pass"
     saved = json.loads((tmp_path / "b.json").read_text())
     assert all(r["passed"] for r in saved["rows"]) and saved["noise_margin"] == 0.0
 
 
 @pytest.mark.parametrize("change, row", [
-    ({"single__speedup_vs_radau": 99.0}, "speed-up vs Radau"),
-    ({"single__realtime_factor": 150.0}, "real-time factor"),
+    ({"single__speedup_vs_radau": 999.0}, "speed-up vs Radau"),
+    ({"single__realtime_factor": 150.0}, "real-time factor  "),
+    ({"single__realtime_factor_with_log": 150.0}, "including writing the log"),
     ({"single__fast_s": 0.12}, "default 20-s scenario"),
     ({"single__worst_error_over_bump": 0.011}, "worst |v_m - v_Radau|"),
     ({"compensators__ratio_to_none": {"lugre4": 1.6}}, "compensator cost lugre4"),
