@@ -49,6 +49,25 @@ class CommandError(click.ClickException):
 class FclsGroup(click.Group):
     """Turns library errors into one-line messages; SIGTERM behaves like Ctrl-C."""
 
+    def main(self, *args, **kwargs):
+        """click's main, with what it leaves to Python's exit handled here.
+
+        A full standard output during click's own printing (``--version``, ``--help``
+        > /dev/full) is one line, exit 1. And once the command has ended (its outputs in
+        place, or nothing written), :func:`entry` holds the interrupting signals.
+        """
+        try:
+            return super().main(*args, **kwargs)
+        except OSError as exc:
+            if exc.filename or exc.errno not in (errno.ENOSPC, errno.EIO, errno.EDQUOT,
+                                                 errno.EPIPE):
+                raise
+            _silence_stdout()
+            if exc.errno == errno.EPIPE:  # `fcls --help | head`
+                raise SystemExit(0) from None
+            _echo(f"fcls: error: standard output: {exc.strerror}", err=True)
+            raise SystemExit(1) from None
+
     def invoke(self, ctx):
         if not _stdout_open():
             # nothing could be reported (and fd 1 would be reused by the first file
@@ -203,6 +222,7 @@ def main(ctx, verbose, quiet):
     from fcls_cli import interrupt
 
     interrupt.install()
+    validate.source_date_epoch()  # a SOURCE_DATE_EPOCH that is no time: exit 2 now
     logging.getLogger("matplotlib").setLevel(logging.ERROR)
     ctx.obj = Verbosity(-1 if quiet else verbose)
     import fcls_cli
@@ -430,8 +450,8 @@ Examples:
 @click.option("--ci-level", type=float, default=0.95, show_default=True,
               help="Confidence level of the bootstrap intervals.")
 @click.option("--resamples", type=int, default=0, show_default=True,
-              help="0: the exact bootstrap distribution (every resample; no seed). N >= 100: "
-                   "N seeded resamples of the reversals instead.")
+              help="0: the exact bootstrap distribution (every resample; no seed). N from 100 "
+                   "to 10^6: N seeded resamples of the reversals instead.")
 @click.option("--seed", type=int, default=1, show_default=True,
               help="Seed of the bootstrap with --resamples N.")
 @click.option("--figures", "figures_dir", type=click.Path(file_okay=False, readable=False),
@@ -717,3 +737,18 @@ def keys():
 
     _echo(describe_keys())
     _echo("presets: " + ", ".join(f"{k} ({p['doc']})" for k, p in PRESETS.items()))
+
+
+def entry():
+    """The ``fcls`` program (``python -m fcls_cli`` too): :data:`main`, then the
+    interrupting signals held until the process has exited. During the interpreter's
+    shutdown Python restores their default action, so a SIGTERM or SIGHUP arriving
+    after the command ended (its outputs in place, or nothing written) would end the
+    process by the signal (status 143, 129) instead of with the command's own status.
+    """
+    from fcls_cli import interrupt
+
+    try:
+        main()
+    finally:
+        interrupt.hold()

@@ -82,3 +82,17 @@ def install():
         previous(unraisable)
 
     sys.unraisablehook = hook
+
+
+def hold():
+    """Ignore :data:`SIGNALS` for the rest of the process: the command has ended, so a
+    signal now can change nothing. Kept as the handler, it would raise inside Python's
+    exit (a traceback), and Python's shutdown then restores the default action of every
+    signal with a Python handler, which would end the process by the signal (status 143,
+    129); an ignored signal stays ignored (a mask would not do: a signal blocked in this
+    thread is delivered to another, numba's or HDF5's)."""
+    for sig in SIGNALS:
+        try:
+            signal.signal(sig, signal.SIG_IGN)
+        except (OSError, ValueError):  # not the main thread
+            pass

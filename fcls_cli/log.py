@@ -12,7 +12,6 @@ import datetime as _dt
 import hashlib
 import json
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -173,9 +172,11 @@ def utc_now():
     With ``SOURCE_DATE_EPOCH`` (the reproducible-builds convention) every timestamp the
     tool writes is that time, so the same command gives byte-identical files.
     """
-    epoch = os.environ.get("SOURCE_DATE_EPOCH")
-    if epoch and epoch.strip().isdigit():
-        return _dt.datetime.fromtimestamp(int(epoch), _dt.UTC).isoformat()
+    from fcls_cli.validate import source_date_epoch
+
+    epoch = source_date_epoch()  # checked by the command line before any work
+    if epoch is not None:
+        return _dt.datetime.fromtimestamp(epoch, _dt.UTC).isoformat()
     return _dt.datetime.now(_dt.UTC).replace(microsecond=0).isoformat()
 
 

@@ -67,6 +67,7 @@ def _show(value, limit=200):
 def assumptions(items):
     """``--assume KEY=VALUE`` strings: a key, and a finite number > 0; return them."""
     seen = set()
+    values = {}
     for item in items:
         key, eq, value = item.partition("=")
         key = key.strip()
@@ -80,6 +81,13 @@ def assumptions(items):
         except ValueError:
             raise UsageError(f"--assume {key}: {_show(value.strip())} is not a number") from None
         number(f"--assume {key}", x, low=0.0, strict_low=True)
+        values[key] = x
+    # a pair of assumed levels that is not physical is refused too (a plant with Fs < Fc
+    # would be written as given)
+    for fs, fc in (("Fs", "Fc"), ("Fs_pos", "Fc_pos"), ("Fs_neg", "Fc_neg")):
+        if fs in values and fc in values and values[fs] < values[fc]:
+            raise UsageError(f"--assume {fs}={values[fs]:g} is below --assume {fc}="
+                             f"{values[fc]:g}: need Fs >= Fc")
     return list(items)
 
 
@@ -164,6 +172,23 @@ def streams(cfg):
     return cfg["run"]["duration"] * cfg["run"]["sample_rate_hz"] > STREAM_SAMPLES
 
 
+EPOCH_ENV = "SOURCE_DATE_EPOCH"
+MAX_EPOCH = 253402300799  # 9999-12-31T23:59:59Z, the last time an ISO 8601 stamp holds
+
+
+def source_date_epoch():
+    """``SOURCE_DATE_EPOCH`` (the reproducible-builds convention: every timestamp the tool
+    writes is this time) as whole seconds since 1970, or None where it is unset or
+    empty; anything else is refused (exit 2) before any work, never ignored."""
+    text = os.environ.get(EPOCH_ENV, "").strip()
+    if not text:
+        return None
+    if not (text.isascii() and text.isdigit()) or int(text) > MAX_EPOCH:
+        raise UsageError(f"{EPOCH_ENV}={_show(text)}: expected whole seconds since "
+                         f"1970-01-01 UTC, from 0 to {MAX_EPOCH}")
+    return int(text)
+
+
 def max_samples():
     """The run-length limit in samples (``FCLS_MAX_SAMPLES``, default 10**9)."""
     text = os.environ.get(SAMPLES_ENV, "").strip()
@@ -217,6 +242,9 @@ def identify_options(v_min, forgetting, zeta, assumed):
     assumptions(assumed)
 
 
+MAX_RESAMPLES = 10**6
+
+
 def report_options(pre, post, stuck_threshold, warmup, ci_level=0.95, resamples=2000):
     """The numeric options of ``report``."""
     number("--pre", pre, low=0.0)
@@ -224,7 +252,9 @@ def report_options(pre, post, stuck_threshold, warmup, ci_level=0.95, resamples=
     number("--stuck-threshold", stuck_threshold, low=0.0)
     number("--warmup", warmup, low=0.0, high=1.0, strict_high=True)
     number("--ci-level", ci_level, low=0.0, high=1.0, strict_low=True, strict_high=True)
-    number("--resamples", resamples, low=100, integer=True)
+    # at most MAX_RESAMPLES: each holds every reversal's index (8 bytes each) at once;
+    # the default (0, the exact distribution) needs no resampling at all
+    number("--resamples", resamples, low=100, high=MAX_RESAMPLES, integer=True)
 
 
 def compensate_options(train_periods, period, run):

@@ -1276,6 +1276,101 @@ def test_a_label_with_a_control_character(work):
                                      "-o", "out"], ["a.h5"], ["out"], (2,), "invalid label")
 
 
+# -- held-out trial V (session 8) -------------------------------------------------------
+
+def _sweep_spec(work, body):
+    (work / "s.toml").write_text('compensators = ["coulomb"]\n[base]\nduration = 2.0\n' + body)
+    return "s.toml"
+
+
+@pytest.mark.parametrize("args, body", [
+    (["--random", "1000000000000"], ""),
+    (["--range", "compensator.margin=0:4:5", "--random", "1000000"], ""),
+    (["--plants", "10000000000", "--params", "p.toml"], ""),
+    ([], "[plants]\nn = 1000000000000\nparams = \"p.toml\"\n"),
+    ([], '[range]\n"compensator.margin" = "0:4:1000000000"\n'),
+    ([], '[grid]\n"compensator.tanh_gain" = [' + ", ".join(str(i + 1) for i in range(3000))
+     + ']\n"compensator.margin" = [' + ", ".join(str(i % 8) for i in range(3000)) + "]\n"),
+])
+def test_a_sweep_too_large_for_memory_is_refused_with_its_estimate(work, args, body):
+    """Trial V: a sweep of 10^12 random settings, 10^10 plant draws, a range of 10^9
+    values or a 3000 x 3000 grid ran silently until killed: its point table is
+    estimated from the spec's sizes alone, before any point is made."""
+    (work / "p.toml").write_text("[plant]\nJ = 7.9e-6\n[uncertainty]\nJ = 1e-7\n")
+    spec = _sweep_spec(work, body)
+    run_case("sweep_size", work, ["sweep", spec, "-o", "st", "--workers", "1", *args],
+             [spec, "p.toml"], ["st"], (2,), "(FCLS_MAX_POINTS sets it)")
+    # and the memory estimate, where the limit on points is raised
+    run_case("sweep_size", work, ["sweep", spec, "-o", "st", "--workers", "1", *args],
+             [spec, "p.toml"], ["st"], (2,), "points (4096 bytes each) would need about",
+             env={"FCLS_MAX_POINTS": str(10**15), "FCLS_MEMORY_LIMIT": "1G"})
+
+
+def test_a_swept_key_given_a_non_value_is_refused(work):
+    """``--grid run.duration=1,2 --set run.duration=nan`` ran: the grid overrides the
+    value, but a value that is none is refused, never ignored (trial V)."""
+    run_case("sweep_size", work, ["sweep", "-o", "st", "--compensator", "coulomb",
+                                  "--grid", "run.duration=1,2", "--set", "run.duration=nan"],
+             [], ["st"], (2,), "run.duration")
+
+
+@pytest.mark.parametrize("value", ["abc", "1e20", "99999999999999999999", "-5", "１"])
+def test_a_source_date_epoch_that_is_no_time(work, value):
+    """A ``SOURCE_DATE_EPOCH`` that is not whole seconds ended in an internal error
+    after the run (trial V): refused before any work, exit 2, the variable named."""
+    run_case("environment", work, ["simulate", "--duration", "1", "-o", "s.h5"], [],
+             ["s.h5"], (2,), "SOURCE_DATE_EPOCH", env={"SOURCE_DATE_EPOCH": value})
+
+
+def test_assumed_levels_that_are_not_physical(work):
+    """``--assume Fs=1e-3 --assume Fc=2e-3`` wrote a [plant] with Fs < Fc (trial V)."""
+    run_case("values", work, ["identify", "a.h5", "-o", "p.toml", "--assume", "Fs=1e-3",
+                              "--assume", "Fc=2e-3"], ["a.h5"], ["p.toml"], (2,),
+             "need Fs >= Fc")
+
+
+def test_report_resamples_bounded_and_a_window_longer_than_the_log(work):
+    """``--resamples 10^12`` and ``--post 1e9`` on a 3-s log ran out of memory
+    (exit 1, "out of memory"; trial V): the first is refused with its bound, the second
+    measures no reversal (none has a whole window in the log) and says so."""
+    run_case("values", work, ["report", "a.h5", "-o", "r.html", "--resamples",
+                              "1000000000000"], ["a.h5"], ["r.html"], (2,), "<= 1e+06")
+    run_case("values", work, ["report", "a.h5", "-o", "r.html", "--post", "1e9"],
+             ["a.h5"], ["r.html"], (0,))
+    assert "no complete reversal window" in Path("r.html").read_text()
+
+
+def test_version_and_help_on_a_full_stdout(work):
+    """``fcls --version > /dev/full`` printed a 34-line traceback (trial V)."""
+    for argv in (["--version"], ["--help"], ["simulate", "--help"]):
+        with open("/dev/full", "w") as full:
+            r, err = run_process("stdout_full", work, argv, [], [], (1,),
+                                 "standard output: No space left on device", stdout=full)
+
+
+def test_a_signal_after_the_command_ended_changes_nothing(work):
+    """A SIGTERM or SIGHUP arriving after the last rename, while Python shuts down, ended
+    the process by the signal (status 143, 129) with its outputs whole (trial V): the
+    program holds the signals once the command has ended, so it exits with the
+    command's status (here 0, its output complete)."""
+    code = ("import atexit, os, signal, sys, time\n"
+            "def late():\n"
+            "    os.kill(os.getpid(), signal.SIGTERM); os.kill(os.getpid(), signal.SIGHUP)\n"
+            "    time.sleep(0.2)\n"
+            "atexit.register(late)\n"
+            "sys.argv = ['fcls', 'simulate', '--duration', '1', '-o', 's.h5']\n"
+            "from fcls_cli.cli import entry\n"
+            "entry()\n")
+    obs = Observer(work, [], ["s.h5"])
+    r = subprocess.run([sys.executable, "-c", code], cwd=work, env=fcls_env(),
+                       capture_output=True, timeout=300)
+    err = r.stderr.decode("utf-8", "replace")
+    record(obs.finish("signals", ["simulate (signals at exit)"], r.returncode, err, "",
+                      (0,), None))
+    assert r.returncode == 0 and err == "", err
+    assert read_log(work / "s.h5").n == 1000
+
+
 def test_hostile_tally(tmp_path):
     """The counts, from every case's recorded observation (run last in this module):
     written to ``FCLS_RELIABILITY_JSON`` (key ``hostile``, with each case), and every

@@ -249,6 +249,48 @@ def test_step4_counts_on_the_encoder_grid():
     assert r.estimates["sigma0"].identified, r.estimates["sigma0"].reason
 
 
+def quasi_static_presliding(sigma0, Fs, res, amplitude, periods=5, rate=1000.0, phase=0.37):
+    """A torque triangle wave of growing amplitude on a LuGre stick held in presliding,
+    its position through an encoder of ``res`` rad (``floor(x/res + phase)`` counts).
+
+    Written here from the quasi-static presliding law alone (no simulator): with
+    ``sigma0 z = F`` and ``dz/dx = 1 - sigma0 z sgn(dx)/Fs``, a change ``dF`` moves the
+    stick by ``dx = dF / (sigma0 (1 - F sgn(dF)/Fs))``, integrated on a grid 50 x finer
+    than the samples. Returns ``t, u (Km = 1), x_m``."""
+    n = int(periods * rate) * 50
+    s = np.arange(n) / (rate * 50)
+    grow = np.linspace(0.2, 1.0, n)
+    F = amplitude * Fs * grow * (2 / np.pi) * np.arcsin(np.sin(2 * np.pi * s))  # triangle
+    dF = np.diff(F, prepend=F[0])
+    dx = dF / (sigma0 * (1.0 - F * np.sign(dF) / Fs))
+    x = np.cumsum(dx)
+    t, u, xs = s[::50], F[::50], x[::50]
+    return t, u, res * np.floor(xs / res + phase)
+
+
+@pytest.mark.parametrize("res, counts", [(1.5e-5, 7), (1e-6, 115)])
+def test_step4_sigma0_where_the_encoder_quantises_and_lags(res, counts):
+    """Presliding of a few encoder counts (a held-out rig's: 7 to 8): the deflection from
+    the encoder carries the quantisation and a lag of up to a count at each reversal.
+    As the regressor (F fitted on z) that error attenuated sigma0 (here -13.8 % at 7
+    counts); as the regressand (z on F) it does not. Measured: -1.6 % at 7 counts, +0.3 %
+    at 115 (bound 2.5 %)."""
+    from fcls_cli.identify import steps
+
+    sigma0, Fs = 45.0, 2.9e-3
+    t, u, x = quasi_static_presliding(sigma0, Fs, res, 0.75)
+    assert abs(np.ptp(x) / res - counts) <= 1
+    r = steps.step4(t, u, x, None, 1.0, 1e-5, res, Fs=Fs, rng=np.random.default_rng(3))
+    est = r.estimates["sigma0"]
+    assert est.value == pytest.approx(sigma0, rel=0.025)
+    # the old way round, for the record: the attenuation this test guards against
+    dxm = np.diff(x, prepend=x[0])
+    z = np.cumsum(np.clip(1.0 - u * np.sign(dxm) / Fs, 0.0, None) * dxm)
+    old = np.linalg.lstsq(np.column_stack([z, np.ones_like(z)]), u, rcond=None)[0][0]
+    if counts < 10:
+        assert old < 0.95 * sigma0
+
+
 def test_km_missing_and_experiment_count_are_usage_errors(tmp_path):
     run = F.rig_runs(F.RIG_LIKE, "gross_sliding", n_runs=1, seed=2)[0]
     csv, mp = tmp_path / "g.csv", tmp_path / "g.toml"

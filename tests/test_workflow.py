@@ -116,8 +116,8 @@ def fcls_env(bin_dir):
 def fcls_on_path(directory):
     """A ``fcls`` script (what the entry point does) running this checkout's package."""
     script = Path(directory) / "fcls"
-    script.write_text(f"#!{sys.executable}\nimport sys\nfrom fcls_cli.cli import main\n"
-                      "sys.exit(main())\n")
+    script.write_text(f"#!{sys.executable}\nimport sys\nfrom fcls_cli.cli import entry\n"
+                      "sys.exit(entry())\n")
     script.chmod(script.stat().st_mode | stat.S_IXUSR)
     return Path(directory)
 

@@ -1027,8 +1027,12 @@ def identify(paths, experiment=None, assume=None, options=None):
         return plain
 
     def run4():
+        # no acceleration: in presliding the inertia torque is negligible (about 1e-6 of
+        # the friction in the 0.5-Hz experiment), while one estimated from an encoder that
+        # moves a few counts is noise (29 % of the friction's rms on the session-8
+        # held-out logs), which in step 4's regressor biased sigma0 up by 9 %
         return per_run(result, 4, "sigma0", r4, lambda e: steps.step4(
-            e.log.signals["t"], e.u, e.log.signals["x_m"], e.a, km, val("J"),
+            e.log.signals["t"], e.u, e.log.signals["x_m"], None, km, val("J"),
             e.resolution, val("Fs"), opt.min_counts, rng=rng,
             source=f"{e.path} (presliding)"), need=("J",))
 

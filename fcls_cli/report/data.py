@@ -556,6 +556,8 @@ def reversal_envelope(t, e, reversals, options):
         return out
     dt = t[1] - t[0]
     n0, n1 = int(round(options.pre / dt)), int(round(options.post / dt))
+    if n0 + n1 >= len(e):  # no window fits in the run (``--post`` longer than the log)
+        return out
     tau = np.arange(-n0, n1 + 1) * dt
     for d in ("+", "-"):
         rows = []

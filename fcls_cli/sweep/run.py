@@ -119,6 +119,11 @@ def check_values(spec, points):
     for p in firsts.values():
         base_sets = [s for s in p.args["sets"] if s.split("=", 1)[0] not in spec.swept_keys()]
         build(dict(p.args, sets=base_sets))
+        # and every --set as given, a swept key's too (the sweep overrides its value, but a
+        # value that is no value, `--set run.duration=nan`, is refused, never ignored):
+        # the point's sets without its own swept run-key values, which come last
+        n_run = sum(1 for k in p.settings if not k.startswith("compensator."))
+        build(dict(p.args, sets=p.args["sets"][:len(p.args["sets"]) - n_run]))
     for p in points:
         for k, v in p.settings.items():
             if (k, repr(v)) in seen:

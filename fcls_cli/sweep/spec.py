@@ -40,6 +40,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -51,6 +52,7 @@ from fcls_cli.errors import UsageError
 from fcls_cli.references import REFERENCES
 from fcls_cli.replay import parse_variant
 from fcls_cli.schema import by_name, shown
+from fcls_cli.validate import check_memory
 
 TOP_KEYS = {"seed", "compensators", "quantile", "heatmap", "base", "scenario", "grid", "range",
             "random", "plants"}
@@ -324,11 +326,13 @@ def validate_spec(spec):
         raise UsageError("two compensators share a label; name them LABEL=NAME:KEY=VALUE")
     for key in spec.grid:
         check_key(key, "--grid")
-    for key, text in spec.ranges.items():
+    for key in spec.ranges:
         check_key(key, "--range")
-        parse_range(key, text)
         if key in spec.grid:
             raise UsageError(f"{key}: given both as a grid and a range")
+    check_size(spec)  # before a range's values are made: N may be huge
+    for key, text in spec.ranges.items():
+        parse_range(key, text)
     if not 0.0 <= spec.quantile < 1.0:
         raise UsageError(f"quantile {spec.quantile!r}: must be in [0, 1) (0: worst case)")
     keys = spec.swept_keys()
@@ -342,6 +346,62 @@ def validate_spec(spec):
     if spec.plants and spec.params is None:
         spec.params = spec.plant_params  # the draws' other keys: the identified plant
     return spec
+
+
+POINT_BYTES = 4096  # memory per point: the Point, its result row and its journal line
+
+
+def range_count(key, text):
+    """N of a ``LO:HI:N[:log]`` range (checked as :func:`parse_range` does), without
+    making its values."""
+    parts = text.split(":") if isinstance(text, str) else []
+    try:
+        n = int(parts[2])
+    except (IndexError, ValueError):
+        return parse_range(key, text) and 1  # the format's own error
+    return max(n, 1)
+
+
+def point_count(spec):
+    """How many points ``spec`` makes (baselines included), from its sizes alone:
+    ``(settings) x (scenarios) x (plant draws) x (compensators + the baseline)``."""
+    if spec.random:
+        settings = spec.random
+    else:
+        settings = 1
+        for values in spec.grid.values():
+            settings *= len(values)
+        for key, text in spec.ranges.items():
+            settings *= range_count(key, text)
+    return (settings * max(1, len(spec.scenarios)) * max(1, spec.plants)
+            * (len(spec.compensators) + 1))
+
+
+POINTS_ENV = "FCLS_MAX_POINTS"
+DEFAULT_MAX_POINTS = 10**6  # issue #14's robust study (7 x 100 x 1000 + baselines): 0.8 M
+
+
+def max_points():
+    """The study-size limit in points (``FCLS_MAX_POINTS``, default 10**6)."""
+    text = os.environ.get(POINTS_ENV, "").strip()
+    if not text:
+        return DEFAULT_MAX_POINTS
+    if not (text.isascii() and text.isdigit()) or int(text) < 1:
+        raise UsageError(f"{POINTS_ENV}={shown(text)}: expected a whole number of points >= 1")
+    return int(text)
+
+
+def check_size(spec):
+    """Refuse (exit 2, with the estimate) a study of more points than ``FCLS_MAX_POINTS``
+    or whose point table would not fit the memory limit (``FCLS_MEMORY_LIMIT``;
+    ``POINT_BYTES`` per point), from the spec's sizes alone, before a point is made."""
+    n = point_count(spec)
+    limit = max_points()
+    if n > limit:
+        raise UsageError(f"the sweep has {n:,} points (baselines included), above the limit of "
+                         f"{limit:,} ({POINTS_ENV} sets it)")
+    check_memory(n * POINT_BYTES, f"the sweep's {n:,} points ({POINT_BYTES} bytes each)")
+    return n
 
 
 @dataclass
