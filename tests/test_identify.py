@@ -114,7 +114,8 @@ def test_rig_like_round_trip(tmp_path):
     assert "vs" in r.not_identified and "steady sliding" in r.not_identified["vs"]
     # what to do about it (K = 0.005: the gain rule on the Fs matched below; 0.004 on the
     # ramps' peak bound before session 7)
-    assert re.search(r"--set controller\.K=0\.00[45] or less", r.not_identified["vs"])
+    # the gain named: 0.0042 (session 3), 0.0048 with the adaptive sub-steps (session 8)
+    assert re.search(r"--set controller\.K=0\.00[45]\d? or less", r.not_identified["vs"])
     # without vs, Fs is matched at the slips' best vs, said so, its standard error over the
     # vs the slips allow (measured: +0.55 %, se 85 %: here they allow 3e-4 to 0.0145 rad/s)
     assert "do not single out" in r.estimates["Fs"].caveat
@@ -155,7 +156,10 @@ def test_rig_like_vs_over_seeds(tmp_path):
             assert abs(rel(r, "vs")) <= 0.20, (seed, rel(r, "vs"))
         else:
             assert "do not single out a vs" in r.not_identified["vs"], r.not_identified
-            assert "lower bound" in r.estimates["Fs"].caveat
+            # Fs: matched at the slips' best vs, its standard error over the vs they allow
+            # (session 7), or the ramps' peak, a lower bound, where no vs is allowed
+            caveat = r.estimates["Fs"].caveat
+            assert "the slips' best" in caveat or "lower bound" in caveat, caveat
     assert identified >= 3
 
 
