@@ -105,13 +105,23 @@ def bench_compensators(repeat=7):
     """Cost of each compensator relative to the PI loop alone, default scenario.
 
     The runs are interleaved (PI alone, then each compensator, ``repeat`` rounds; the best
-    of each), so a change in the machine's load meets every one of them alike.
+    of each), so a change in the machine's load meets every one of them alike. The plant
+    takes its fixed sub-steps here (``plant.substep_tol=0``): with adaptive sub-steps the
+    plant's cost depends on the motion (a sample of steady sliding takes one step, one
+    near a reversal or under a chattering relay up to ``plant.substeps``), and lugre4,
+    which holds the actuator at its limit, would show 7x the PI loop's time for its
+    motion, not for its own arithmetic, which is what this row measures.
     """
-    cfgs = {"PI alone": ConfigBuilder().build()}
-    for name in COMPENSATORS:
+    def build(name=None):
         b = ConfigBuilder()
-        b.compensator(name)
-        cfgs[name] = b.build()
+        b.set("plant.substep_tol=0")
+        if name:
+            b.compensator(name)
+        return b.build()
+
+    cfgs = {"PI alone": build()}
+    for name in COMPENSATORS:
+        cfgs[name] = build(name)
     for cfg in cfgs.values():
         simulate(cfg)  # warm
     best = dict.fromkeys(cfgs, float("inf"))
