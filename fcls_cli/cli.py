@@ -740,15 +740,16 @@ def keys():
 
 
 def entry():
-    """The ``fcls`` program (``python -m fcls_cli`` too): :data:`main`, then the
-    interrupting signals held until the process has exited. During the interpreter's
-    shutdown Python restores their default action, so a SIGTERM or SIGHUP arriving
-    after the command ended (its outputs in place, or nothing written) would end the
-    process by the signal (status 143, 129) instead of with the command's own status.
+    """The ``fcls`` program (``python -m fcls_cli`` too): :data:`main`, then, once the
+    command has ended (its outputs in place, or nothing written), an interrupting signal
+    ends the process at once with the command's own status (:func:`interrupt.hold`),
+    never by the signal (status 143, 129) nor with a traceback from Python's shutdown.
     """
     from fcls_cli import interrupt
 
     try:
         main()
-    finally:
-        interrupt.hold()
+    except SystemExit as exc:
+        interrupt.hold(exc.code)
+        raise
+    interrupt.hold(0)

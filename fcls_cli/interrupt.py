@@ -10,6 +10,7 @@ place): an interrupted run always stops, and never leaves an output.
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
 import sys
 
@@ -84,15 +85,31 @@ def install():
     sys.unraisablehook = hook
 
 
-def hold():
-    """Ignore :data:`SIGNALS` for the rest of the process: the command has ended, so a
-    signal now can change nothing. Kept as the handler, it would raise inside Python's
-    exit (a traceback), and Python's shutdown then restores the default action of every
-    signal with a Python handler, which would end the process by the signal (status 143,
-    129); an ignored signal stays ignored (a mask would not do: a signal blocked in this
-    thread is delivered to another, numba's or HDF5's)."""
+def hold(status=0):
+    """After the command has ended with ``status``: an interrupting signal (:data:`SIGNALS`)
+    now ends the process at once with that status. The outputs are complete, so there is
+    nothing to undo; kept as the handler above, the signal would raise inside Python's
+    exit (a traceback), and ignored, Ctrl-C could not cut a slow exit short (a Dask
+    cluster closing). A signal ignored at the start (``nohup``) stays ignored.
+
+    Python restores the default action of a signal with a Python handler only at the
+    very end of its shutdown; before this, a SIGTERM or SIGHUP in that shutdown (its
+    ``atexit`` work) ended the process by the signal (status 143, 129).
+    """
+    code = status if isinstance(status, int) else (0 if status is None else 1)
+
+    def finish(signum, frame):
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except Exception:  # noqa: BLE001 - a full or closed stream: exit all the same
+                pass
+        os._exit(code)
+
     for sig in SIGNALS:
         try:
-            signal.signal(sig, signal.SIG_IGN)
+            if signal.getsignal(sig) == signal.SIG_IGN:
+                continue
+            signal.signal(sig, finish)
         except (OSError, ValueError):  # not the main thread
             pass

@@ -1350,20 +1350,22 @@ def test_version_and_help_on_a_full_stdout(work):
 
 def test_a_signal_after_the_command_ended_changes_nothing(work):
     """A SIGTERM or SIGHUP arriving after the last rename, while Python shuts down, ended
-    the process by the signal (status 143, 129) with its outputs whole (trial V): the
-    program holds the signals once the command has ended, so it exits with the
-    command's status (here 0, its output complete)."""
+    the process by the signal (status 143, 129) with its outputs whole (trial V): once
+    the command has ended, a signal ends the process at once with the command's status
+    (here 0, its output complete), also where the exit itself is slow."""
     code = ("import atexit, os, signal, sys, time\n"
             "def late():\n"
             "    os.kill(os.getpid(), signal.SIGTERM); os.kill(os.getpid(), signal.SIGHUP)\n"
-            "    time.sleep(0.2)\n"
+            "    time.sleep(120)  # a slow exit (a cluster closing): cut short, not waited\n"
             "atexit.register(late)\n"
             "sys.argv = ['fcls', 'simulate', '--duration', '1', '-o', 's.h5']\n"
             "from fcls_cli.cli import entry\n"
             "entry()\n")
     obs = Observer(work, [], ["s.h5"])
+    t0 = time.monotonic()
     r = subprocess.run([sys.executable, "-c", code], cwd=work, env=fcls_env(),
                        capture_output=True, timeout=300)
+    assert time.monotonic() - t0 < 100  # the signal ended the 120-s exit at once
     err = r.stderr.decode("utf-8", "replace")
     record(obs.finish("signals", ["simulate (signals at exit)"], r.returncode, err, "",
                       (0,), None))
