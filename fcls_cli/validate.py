@@ -31,6 +31,8 @@ STREAM_SAMPLES = 2_000_000
 STREAM_CHUNK = 200_000
 SAMPLES_ENV = "FCLS_MAX_SAMPLES"
 DEFAULT_MAX_SAMPLES = 10**9
+POINTS_ENV = "FCLS_MAX_POINTS"
+DEFAULT_MAX_POINTS = 10**6  # issue #14's robust study (7 x 100 x 1000 + baselines): 0.8 M
 _SUFFIX = {"": 1, "K": 1 << 10, "M": 1 << 20, "G": 1 << 30, "T": 1 << 40}
 
 
@@ -201,6 +203,16 @@ def max_samples():
     if not (math.isfinite(value) and value >= MIN_SAMPLES):
         raise UsageError(f"{SAMPLES_ENV}={_show(text)}: expected a number of samples >= 2")
     return int(value)
+
+
+def max_points():
+    """A sweep's size limit in points (``FCLS_MAX_POINTS``, default 10**6)."""
+    text = os.environ.get(POINTS_ENV, "").strip()
+    if not text:
+        return DEFAULT_MAX_POINTS
+    if not (text.isascii() and text.isdigit()) or int(text) < 1:
+        raise UsageError(f"{POINTS_ENV}={_show(text)}: expected a whole number of points >= 1")
+    return int(text)
 
 
 def simulation_estimate(cfg):

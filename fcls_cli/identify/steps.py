@@ -588,10 +588,10 @@ def step4(t, u, x_m, a, km, J, resolution, Fs=None, min_counts=5, rng=None, sour
     """
     rng = rng or np.random.default_rng(0)
     span = float(np.ptp(x_m))
+    F = km * u - (J * a if a is not None else 0.0)  # a None: the inertia torque left out
     if span == 0:  # whatever the encoder's resolution: nothing to fit a slope to
         # the bristles held the whole torque within a count: sigma0 >= ptp(F) / count
-        held = km * u - (J * a if a is not None else 0.0)
-        rough = float(np.ptp(held)) / resolution if resolution > 0 and J else None
+        rough = float(np.ptp(F)) / resolution if resolution > 0 and J else None
         bound = (f"; the torque held within it bounds sigma0 >= {rough:.3g} N m/rad"
                  if rough else "")
         return StepResult(4, "sigma0 from presliding", "ran", estimates={
@@ -603,7 +603,6 @@ def step4(t, u, x_m, a, km, J, resolution, Fs=None, min_counts=5, rng=None, sour
     # counts on the encoder's grid: 5 counts of 2e-5 rad may come out as 9.99999e-5 rad
     if resolution > 0 and round(span / resolution, 6) < min_counts:
         counts = span / resolution
-        F = km * u - (J * a if a is not None else 0.0)
         rough = float(np.ptp(F)) / max(span, resolution)  # good to a count: for bands only
         reason = (f"presliding displacement spans {counts:.1f} encoder counts "
                   f"({span:.3g} rad at {resolution:.3g} rad/count), fewer than {min_counts}: "
@@ -612,7 +611,6 @@ def step4(t, u, x_m, a, km, J, resolution, Fs=None, min_counts=5, rng=None, sour
             "sigma0": Estimate("sigma0", None, None, "N m/rad", f"step 4: {source}",
                                identified=False, reason=reason)},
             diagnostics={"span": span, "resolution": resolution, "rough_sigma0": rough})
-    F = km * u - (J * a if a is not None else 0.0)  # a None: the inertia torque left out
     dx = np.diff(x_m, prepend=x_m[0])
     corr = 1.0 - (F * np.sign(dx) / Fs if Fs else 0.0)
     z = np.cumsum(np.clip(corr, 0.0, None) * dx)

@@ -40,7 +40,6 @@ from __future__ import annotations
 import itertools
 import json
 import math
-import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -52,7 +51,7 @@ from fcls_cli.errors import UsageError
 from fcls_cli.references import REFERENCES
 from fcls_cli.replay import parse_variant
 from fcls_cli.schema import by_name, shown
-from fcls_cli.validate import check_memory
+from fcls_cli.validate import POINTS_ENV, check_memory, max_points
 
 TOP_KEYS = {"seed", "compensators", "quantile", "heatmap", "base", "scenario", "grid", "range",
             "random", "plants"}
@@ -356,10 +355,10 @@ def range_count(key, text):
     making its values."""
     parts = text.split(":") if isinstance(text, str) else []
     try:
-        n = int(parts[2])
+        return max(int(parts[2]), 1)
     except (IndexError, ValueError):
-        return parse_range(key, text) and 1  # the format's own error
-    return max(n, 1)
+        parse_range(key, text)  # raises the format's own error
+        raise  # not reached: parse_range refuses what int() cannot read
 
 
 def point_count(spec):
@@ -375,20 +374,6 @@ def point_count(spec):
             settings *= range_count(key, text)
     return (settings * max(1, len(spec.scenarios)) * max(1, spec.plants)
             * (len(spec.compensators) + 1))
-
-
-POINTS_ENV = "FCLS_MAX_POINTS"
-DEFAULT_MAX_POINTS = 10**6  # issue #14's robust study (7 x 100 x 1000 + baselines): 0.8 M
-
-
-def max_points():
-    """The study-size limit in points (``FCLS_MAX_POINTS``, default 10**6)."""
-    text = os.environ.get(POINTS_ENV, "").strip()
-    if not text:
-        return DEFAULT_MAX_POINTS
-    if not (text.isascii() and text.isdigit()) or int(text) < 1:
-        raise UsageError(f"{POINTS_ENV}={shown(text)}: expected a whole number of points >= 1")
-    return int(text)
 
 
 def check_size(spec):
