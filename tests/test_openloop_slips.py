@@ -166,3 +166,34 @@ def test_vs_with_run_to_run_variation_and_an_odd_first_run(tmp_path):
     assert "in each of 5 runs" in doc["source"]["Fs_pos"]
     levels = doc["between_experiments"]["Fc"]
     assert "median of 5 runs" in levels, levels
+
+
+@pytest.mark.slow
+def test_vs_where_the_experiments_friction_levels_differ(tmp_path):
+    """RIG_LIKE with the gross-sliding runs' friction 3 % low and the ramp runs' 2 % high
+    (a rig warming up between experiments): the pools' rise Fs/Fc is 5 % above the
+    plant's. vs comes from the low-velocity runs' own rise, fitted with it, not from the
+    pools' (the scale of Fc against gross sliding's ~1.03, in the source).
+
+    Measured: see the asserts. With the pools' rise the slips put vs at -23 % on the
+    held-out trial-17 set P1 (whose experiments' levels differed by 2.4 %).
+    """
+    t = F.RIG_LIKE.truth
+    level = {"gross_sliding": 0.97, "breakaway": 1.02, "low_velocity": 1.0,
+             "presliding": 1.0}
+    recs = []
+    for exp, f in level.items():
+        recs += F.rig_set(tmp_path / "csv", t.scaled(f), F.RIG_LIKE.sensors,
+                          runs_per_experiment=2, seed=41, experiments=(exp,),
+                          raw=F.RIG_LIKE.raw, **F.RIG_LIKE.overrides)
+    logs = _imported(tmp_path, recs)
+    out = tmp_path / "p.toml"
+    r = CliRunner().invoke(main, ["identify", *logs, "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    doc = tomllib.loads(out.read_text())
+    pl = doc["plant"]
+    assert "vs" in pl, doc["not_identified"].get("vs")
+    assert "fitted with vs, the slips' own Fc at" in doc["source"]["vs"]
+    assert abs(pl["vs"] / t.vs - 1) < 0.10, pl["vs"]
+    for key in ("Fs_pos", "Fs_neg"):  # the ramps' level
+        assert abs(pl[key] / (1.02 * getattr(t, key)) - 1) < 0.03, (key, pl[key])

@@ -45,6 +45,9 @@ VS_ALLOW = 2.0  # vs not singled out: the vs whose slip error is within this x t
 VS_MAX_RSE = 1.0  # open-loop slips: vs is not identified when its standard error exceeds this
 OPEN_SHARE, OPEN_RESAMPLES = 0.95, 400  # open-loop slips: the minimum must stay lowest in
 # this share of the slips resampled with replacement
+RATIO_RANGE, RATIO_STEP = (0.85, 1.15), 0.03  # open-loop slips: the low-velocity runs' Fc
+# relative to gross sliding's, fitted with vs (the Stribeck rise Fs/Fc of their own runs)
+RATIO_XATOL, RATIO_EVALS = 2e-3, 60  # its profile's tolerance; the joint search's evaluations
 STEP1_WINDOW = 50  # samples: step 1's integrated form where the velocity estimate is noisy
 NOISY_TACHO = 5e-3  # rad/s: above this tacho noise, steps 2 and 3 avoid the acceleration
 UNITS = {p.name: p.units for p in PLANT}
@@ -714,12 +717,39 @@ def identify(paths, experiment=None, assume=None, options=None):
         wins, plant, kind = slips(p)
         plant.update(Fs_pos=None, Fs_neg=None)
 
-        def at(vs, fs):
+        # open loop, the slips' own Fc relative to gross sliding's (1.0 closed loop): vs
+        # is set by the Stribeck rise Fs/Fc, and Fs (the ramps) and Fc (gross sliding)
+        # come from other runs, whose friction levels differ by a few per cent. A rise 5 %
+        # off moved vs by 25 % on a held-out rig-like set (trial 17: P1 -23 %, at the
+        # plant's own rise 0 %), so the rise of the low-velocity runs is fitted with vs
+        ratio = [1.0]
+        fc_dir = (plant.get("Fc_pos") or plant["Fc"], plant.get("Fc_neg") or plant["Fc"])
+
+        def at(vs, fs, c=None):
             q = dict(plant)
             q["vs"], q["Fs"] = vs, 0.5 * (fs[0] + fs[1])
             if per_direction_fs:
                 q["Fs_pos"], q["Fs_neg"] = fs
+            c = ratio[0] if c is None else c
+            if c != 1.0:
+                for k in ("Fc", "Fc_pos", "Fc_neg"):
+                    if q.get(k) is not None:
+                        q[k] = q[k] * c
             return q
+
+        def ratio_hi(fs):
+            """The largest Fc scale that keeps Fc below Fs in both directions."""
+            return min(RATIO_RANGE[1], 0.999 * min(f / c for f, c in zip(fs, fc_dir,
+                                                                            strict=True)))
+
+        def profile(vs, fs):
+            """The slips' error at (vs, fs) minimised over the Fc scale: (error, scale)."""
+            hi = ratio_hi(fs)
+            if hi <= RATIO_RANGE[0]:
+                return math.inf, 1.0
+            r_ = minimize_scalar(lambda c: wins.cost(at(vs, fs, c)), method="bounded",
+                                 bounds=(RATIO_RANGE[0], hi), options={"xatol": RATIO_XATOL})
+            return float(r_.fun), float(r_.x)
 
         nodes = np.geomspace(VS_RANGE[0], VS_RANGE[1], SHOOT_NODES)
         fs_nodes = [fs_matched_at(v, plant) for v in nodes]
@@ -760,9 +790,44 @@ def identify(paths, experiment=None, assume=None, options=None):
                                 options={"xatol": 2e-3})
             return g, r, left, right
 
-        g, r, left, right = search(math.log(grid[int(np.argmin(cost))]))
+        def joint_start(g):
+            """Open loop: vs and the Fc scale together (Nelder-Mead from ``g`` (log vs) and
+            1.0, Fs(vs) interpolated), then the walk at that scale. Sets ``ratio``."""
+            from scipy.optimize import minimize
+
+            def err(y):
+                lv, c = g + y[0] * step, 1.0 + y[1] * RATIO_STEP
+                if not lg_lo <= lv <= lg_hi:
+                    return math.inf
+                fs_ = tuple(np.exp(fs_of(lv)))
+                if not RATIO_RANGE[0] <= c <= ratio_hi(fs_):
+                    return math.inf
+                return wins.cost(at(math.exp(lv), fs_, c))
+
+            r_ = minimize(err, np.zeros(2), method="Nelder-Mead", options={
+                "initial_simplex": [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]], "xatol": 0.03,
+                "fatol": 1e-6, "maxfev": RATIO_EVALS})
+            if not np.isfinite(r_.fun):
+                return g
+            ratio[0] = 1.0 + float(r_.x[1]) * RATIO_STEP
+            return g + float(r_.x[0]) * step
+
+        g0 = math.log(grid[int(np.argmin(cost))])
+        if kind == "open":
+            g0 = joint_start(g0)
+        g, r, left, right = search(g0)
         vs, c_min = math.exp(r.x), float(r.fun)
         fs = exact[round(r.x, 12)][1]
+        prof = {}  # open loop: log vs -> (Fs, Fc scale) at the neighbours, profiled
+        if kind == "open" and fs:  # the scale again at the exact Fs, then its neighbours'
+            c_min, ratio[0] = profile(vs, fs)
+            for k, v in ((0, vs / SHOOT_STEP), (2, vs * SHOOT_STEP)):
+                f_ = fs_matched_at(v, plant)
+                prof[k] = (f_, profile(v, f_)[1] if f_ else 1.0)
+            left, right = (wins.cost(at(vs / SHOOT_STEP, prof[0][0], prof[0][1]))
+                           if prof[0][0] else math.inf,
+                           wins.cost(at(vs * SHOOT_STEP, prof[2][0], prof[2][1]))
+                           if prof[2][0] else math.inf)
         where = ", ".join(dict.fromkeys(e.path for e, *_ in getattr(wins, "items", [])))
         where = where or r3[0].path
         how = ("closed loop, multiple shooting, " + ("encoder position error, best "
@@ -784,9 +849,10 @@ def identify(paths, experiment=None, assume=None, options=None):
         else:  # open loop: the timing error's floor is model error (run-to-run friction)
             # the slips' errors at vs and at vs x/÷ SHOOT_STEP: the test, then the SE
             pts = [vs / SHOOT_STEP, vs, vs * SHOOT_STEP]
-            fs_pts = [fs_matched_at(pts[0], plant), fs, fs_matched_at(pts[2], plant)]
-            per = [wins.errors(at(v, f)) if f else None
-                   for v, f in zip(pts, fs_pts, strict=True)] if fs else [None] * 3
+            fs_pts = [prof[0][0], fs, prof[2][0]] if fs else [None, None, None]
+            c_pts = [prof[0][1], ratio[0], prof[2][1]] if fs else [1.0] * 3
+            per = [wins.errors(at(v, f, c)) if f else None
+                   for v, f, c in zip(pts, fs_pts, c_pts, strict=True)] if fs else [None] * 3
             share = _minimum_share(wins, [per[1], per[0], per[2]], rng)
             sharp = np.isfinite(c_min) and share >= OPEN_SHARE
             test = f"; lowest in {share:.0%} of the slips resampled, need {OPEN_SHARE:.0%}"
@@ -837,38 +903,28 @@ def identify(paths, experiment=None, assume=None, options=None):
                         f"resampled: {float(se):.2g})")
                 se = se_runs
         level = between_levels(wins, at(vs, fs)) if kind == "open" else None
-        if se is not None and level is not None:
-            # vs depends on the Stribeck rise Fs/Fc, whose two levels come from two
-            # experiments (Fs the ramps', Fc gross sliding's) whose runs' friction levels
-            # vary: move the ratio by its uncertainty and see where the minimum goes
-            n2 = len(dict.fromkeys(e.path for e, _ in shoot_rows()))
-            r = level["sd"] * math.sqrt(1.0 / max(n2, 1) + 1.0 / max(len(r1), 1))
-            moved = []
-            for sign in (1.0, -1.0):
-                c = [wins.aggregate(wins.errors(at(v, tuple((1.0 + sign * r) * x for x in f))))
-                     for v, f in zip(pts, fs_pts, strict=True)]
-                a2, a1, _ = np.polyfit(x3, c, 2)
-                moved.append(math.exp(-a1 / (2 * a2)) if a2 > 0 and np.all(np.isfinite(c))
-                             else None)
-            if None in moved:
-                se_ratio = math.inf
-            else:
-                se_ratio = abs(moved[0] - moved[1]) / 2.0
-            how_far = ("the minimum is lost" if None in moved else
-                       f"the minimum moves from {moved[1]:.3g} to {moved[0]:.3g} rad/s")
-            ratio_text = (f"Fs/Fc moved by its uncertainty between the experiments, ±{r:.2%} "
-                          f"(the runs' friction levels vary by sd {level['sd']:.2%}): {how_far}")
-            se = math.hypot(float(se), se_ratio)
-            if not se < VS_MAX_RSE * vs:
-                why = (f"vs from the slips depends on the ratio Fs/Fc more than the data pin "
-                       f"it: {ratio_text} (standard error {se / vs:.0%} of the minimum "
-                       f"{vs:.3g} rad/s, at most {VS_MAX_RSE:.0%})")
+        if kind == "open":
+            # the rise Fs/Fc of the low-velocity runs was fitted with vs: say where
+            fc_now = tuple(ratio[0] * c for c in fc_dir)
+            rise = "/".join(f"{f / c:.4g}" for f, c in zip(fs, fc_now, strict=True)) \
+                if per_direction_fs else f"{fs[0] / fc_now[0]:.4g}"
+            ratio_text = (f"fitted with vs, the slips' own Fc at {ratio[0]:.4g} x gross "
+                          f"sliding's (their Stribeck rise Fs/Fc {rise}; the pools' "
+                          f"{fs[0] / fc_dir[0]:.4g})")
+            edge = min(ratio[0] - RATIO_RANGE[0], ratio_hi(fs) - ratio[0]) < 2 * RATIO_XATOL
+            too_wide = se is not None and not se < VS_MAX_RSE * vs
+            if edge or too_wide:
+                why = (f"the slips do not pin vs: {ratio_text}" + (
+                       f", at the edge of {RATIO_RANGE[0]:g}..{ratio_hi(fs):.3g}" if edge
+                       else f"; standard error {se / vs:.0%} of the minimum {vs:.3g} "
+                       f"rad/s, at most {VS_MAX_RSE:.0%}"))
                 shot2, diag["vs_allowed"] = unpinned(vs, fs, c_min, grid, cost, exact, plant,
                                                      level)
                 return steps.StepResult(3, "vs from low-velocity motion", "ran", estimates={
                     "vs": steps.Estimate("vs", None, None, "rad/s", src, identified=False,
                                          reason=why)}, diagnostics=diag), shot2
-            src += f"; {ratio_text}, in the standard error"
+            src += f"; {ratio_text}"
+            diag["fc_scale"] = ratio[0]
         est3 = steps.Estimate("vs", vs, None if se is None else float(se), "rad/s", src)
         extra = []  # vs's uncertainty through Fs(vs)
         for i in range(2 if per_direction_fs else 1):
