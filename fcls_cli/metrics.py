@@ -323,7 +323,22 @@ def _ratio_quantile(a, pa, b, pb, q):
 
 
 def _quantile_pair(samples, level):
-    lo, hi = np.percentile(samples, [50.0 * (1.0 - level), 50.0 * (1.0 + level)])
+    """The central ``level`` interval of ``samples``; a quantile that falls on or next to
+    an infinite sample (a ratio over a zero median) is infinite, never NaN.
+
+    numpy interpolates ``inf - inf`` to NaN, so the infinite samples are stood in for by
+    the largest float and a quantile beyond the finite samples' range is mapped back.
+    """
+    s = np.asarray(samples, float)
+    inf = np.isinf(s)
+    if inf.any():
+        fin = s[~inf]
+        top = float(fin.max()) if fin.size else 0.0
+        bottom = float(fin.min()) if fin.size else 0.0
+        s = np.where(inf, np.copysign(np.finfo(float).max, s), s)
+    lo, hi = np.percentile(s, [50.0 * (1.0 - level), 50.0 * (1.0 + level)])
+    if inf.any():
+        lo, hi = (math.inf if q > top else -math.inf if q < bottom else q for q in (lo, hi))
     return float(lo), float(hi)
 
 

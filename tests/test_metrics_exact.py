@@ -431,7 +431,19 @@ def test_resampled_intervals_on_continuous_values():
     assert (mb == 0).sum() > 200
     r = np.array([x / y if y > 0 else np.inf for x, y in zip(ma, mb, strict=True)])
     got = bootstrap_ratio_ci(a, bz, 0.2, resamples=400, seed=5)
-    np.testing.assert_equal(got, tuple(np.percentile(r, [40.0, 60.0])))
+
+    def linear_quantile(x, q):  # numpy's default rule, written out; inf next to inf is inf
+        x = np.sort(x)
+        pos = q / 100.0 * (len(x) - 1)
+        k = int(np.floor(pos))
+        f = pos - k
+        if f == 0.0 or x[k] == x[min(k + 1, len(x) - 1)]:
+            return float(x[k])
+        return float(x[k] + f * (x[k + 1] - x[k]))
+
+    want = (linear_quantile(r, 40.0), linear_quantile(r, 60.0))
+    assert want[1] == np.inf  # the upper end over a zero median: infinite, not NaN
+    assert got == want
 
 
 def test_find_corners_two_samples():
@@ -564,3 +576,17 @@ def test_per_period_bumps_with_a_shorter_period_and_negative_times():
     rm = run_metrics(tn, v, v, MetricOptions(pre=0.1, post=0.2), period=2.0)
     assert [p["period"] for p in rm.per_period] == [-1, 0]
     assert [p["t"] for p in rm.per_period] == [-1.0, 1.0]
+
+
+@pytest.mark.parametrize("samples, level, want", [
+    ([1.0, 2.0, np.inf, np.inf], 0.9, (1.15, np.inf)),  # the upper end between two infs
+    ([np.inf] * 5, 0.5, (np.inf, np.inf)),
+    ([1.0, 2.0, 3.0, np.inf], 0.5, (1.75, np.inf)),  # position 2.25: next to the inf
+    ([1.0, 2.0, 3.0, 4.0], 0.5, (1.75, 3.25)),  # no inf: numpy's linear rule
+])
+def test_interval_ends_over_infinite_ratios_are_never_nan(samples, level, want):
+    """A ratio over a zero median is inf; its interval end is inf, not numpy's NaN
+    (``inf - inf`` in the interpolation). The wanted ends by hand: positions
+    ``q (n - 1)`` = 0.15 and 2.85 of 3 (first case), 0.75 and 2.25 (the others)."""
+    got = metrics._quantile_pair(np.array(samples), level)
+    assert got == pytest.approx(want)

@@ -676,3 +676,13 @@ def test_saturation_of_a_run_with_no_evaluated_part_says_so():
                                   "evaluated part)")
     sat = run_health(sig, {}, {}, t_eval=0.05)[0]
     assert sat.text.startswith("actuator saturated 100.0 % of the evaluated part")
+
+
+def test_an_interval_end_over_a_zero_median_is_shown_unbounded():
+    """A factor's interval whose upper end is infinite (the compensated median bump is 0
+    in some resamples) reads ``[2.51, ∞]``, not ``[2.51, —]`` (missing) or NaN."""
+    from fcls_cli.report.render import fmt_ci
+
+    assert fmt_ci((2.5095527, math.inf)) == "[2.51, ∞]"
+    assert fmt_ci((1.0, 2.0)) == "[1, 2]"
+    assert fmt_ci(None) == ""

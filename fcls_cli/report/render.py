@@ -39,7 +39,13 @@ def fmt_ci(pair, digits=3):
     """A confidence interval ``[lo, hi]``, or empty where there is none."""
     if not pair or pair[0] is None or pair[1] is None:
         return ""
-    return f"[{fmt(pair[0], digits)}, {fmt(pair[1], digits)}]"
+
+    def end(x):  # an end over a zero median (a ratio's) is unbounded: shown so, not "—"
+        if isinstance(x, float) and math.isinf(x):
+            return "∞" if x > 0 else "−∞"
+        return fmt(x, digits)
+
+    return f"[{end(pair[0])}, {end(pair[1])}]"
 
 
 def fmt_spread(lo, hi, digits=3):
