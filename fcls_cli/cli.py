@@ -96,9 +96,18 @@ class FclsGroup(click.Group):
 
     def _invoke_checked(self, ctx):
         try:
-            result = super().invoke(ctx)
-            if sys.stdout is not None:
-                sys.stdout.flush()  # a full stdout device is an error here, not at exit
+            # the outputs are put in place only once the summary is out: a standard
+            # output that cannot be written (> /dev/full) is exit 1 with no output
+            with outputs.defer_commits() as deferred:
+                try:
+                    result = super().invoke(ctx)
+                    if sys.stdout is not None:
+                        sys.stdout.flush()  # a full stdout device is an error here
+                except BrokenPipeError:  # `fcls ... | head`: the reader left; stop quietly
+                    _silence_stdout()
+                    deferred.commit()  # (the outputs are complete: they are made)
+                    raise SystemExit(0) from None
+                deferred.commit()
             return result
         except FclsError as exc:
             raise CommandError(outputs.oneline(str(exc), 400), exc.exit_code) from None

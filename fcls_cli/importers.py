@@ -648,14 +648,7 @@ def import_files(paths, out, columns=None, calibration=None, rate=None, mapping=
             for target, idx in targets}
     out_dir = targets[0][0].parent if len(targets) > 1 or targets[0][0] != Path(out) else None
     created = out_dir is not None and not out_dir.exists()
-    if created:
-        out_dir.mkdir()
-    try:
-        back = logmod.write_logs(logs, force=force)
-    except BaseException:
-        if created and not any(out_dir.iterdir()):
-            out_dir.rmdir()
-        raise
+    back = logmod.write_logs(logs, force=force, dirs=[out_dir] if created else [])
     return list(back.items())
 
 

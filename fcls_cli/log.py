@@ -239,7 +239,7 @@ def write_log_staged(tx, log, path, created_utc=None):
     return tx.stage(path, lambda fh: _write_h5(log, fh, created_utc, path))
 
 
-def write_logs(logs, created_utc=None, verify=True, force=None):
+def write_logs(logs, created_utc=None, verify=True, force=None, dirs=()):
     """Write several logs all or nothing; return them as read back (when ``verify``).
 
     Parameters
@@ -253,6 +253,9 @@ def write_logs(logs, created_utc=None, verify=True, force=None):
     force : bool, optional
         ``--force`` (see :class:`fcls_cli.outputs.Transaction`): without it a target
         is created exclusively.
+    dirs : iterable of path-like
+        Planned output directories, created for the logs and removed again unless
+        they are put in place.
 
     Each log goes to a temporary name beside its target; only when every one is
     complete (and verified) are they renamed. On any exception (interruption
@@ -260,6 +263,8 @@ def write_logs(logs, created_utc=None, verify=True, force=None):
     """
     back = {}
     with outputs.Transaction(force) as tx:
+        for d in dirs:
+            tx.make_dir(d)
         for path, log in logs.items():
             path = Path(path)
             _check_writable(log, path)

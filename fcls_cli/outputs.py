@@ -11,9 +11,11 @@ Then a :class:`Transaction` writes each output to ``.NAME.PID.tmp`` beside it
 names all or nothing: without ``--force`` by a hard link that fails if the name
 exists (a concurrent writer loses cleanly), with ``--force`` by a rename. A full disk
 or an I/O error (also inside an HDF5 write) is one line, exit 1, with every target as
-it was and no temporary file left. Temporary files of dead processes (the same
-pattern, the PID not running) in an output directory are removed by the next run
-that writes there, which says so on stderr.
+it was and no temporary file left. The command line defers the commits
+(:func:`defer_commits`) until its summary is written to standard output and flushed:
+a standard output that cannot be written leaves no output either. Temporary files of
+dead processes (the same pattern, the PID not running) in an output directory are
+removed by the next run that writes there, which says so on stderr.
 """
 
 from __future__ import annotations
@@ -645,12 +647,15 @@ class Transaction:
         that exists at commit time is replaced and an absent one created exclusively.
     """
 
-    def __init__(self, force=None):
+    def __init__(self, force=None, deferrable=True):
         self.force = _FORCE.get() if force is None else force
         self.staged = []  # (tmp, target)
         self._names = {}  # tmp -> the name as given (for messages)
         self.created_dirs = []  # planned output directories this transaction made
         self._committed = False
+        self._session = _SESSION.get()  # its inputs are checked again at a deferred commit
+        self._deferrable = deferrable
+        self._deferred = False  # handed to the enclosing defer_commits(): it commits
 
     def __enter__(self):
         return self
@@ -661,7 +666,10 @@ class Transaction:
 
     def discard(self):
         """Remove every staged temporary file, and before a commit every directory
-        :meth:`make_dir` created (where it is empty)."""
+        :meth:`make_dir` created (where it is empty). A commit deferred to the enclosing
+        :func:`defer_commits` is left to it."""
+        if self._deferred:
+            return
         while self.staged:
             tmp, _ = self.staged.pop()
             with contextlib.suppress(OSError):
@@ -688,6 +696,11 @@ class Transaction:
                               f"({_os_reason(exc)})") from None
         self.created_dirs.append(path)
         return path
+
+    def made_dir(self, path):
+        """Count a directory the caller created for this transaction's files as one of
+        :meth:`make_dir`'s: removed again (where empty) unless the commit completes."""
+        self.created_dirs.append(Path(path))
 
     def stage(self, path, write):
         """Write one output: ``write(fileobj)`` fills a binary file; return the temp path.
@@ -742,7 +755,7 @@ class Transaction:
         absent (absent unless ``--force``), no two on one path, none an input of the
         command (its session's plans). Outputs named only after the work (the report's
         figures) are checked here at the latest."""
-        session = _SESSION.get()
+        session = self._session if self._session is not None else _SESSION.get()
         ins = session.inputs if session is not None else []
         seen = []
         for tmp, path in self.staged:
@@ -772,9 +785,21 @@ class Transaction:
         interruption before then puts back every file this commit replaced and removes
         every name it created. One that lands after the last rename leaves the outputs
         in place (the commit is complete) and is raised.
+
+        Inside :func:`defer_commits` (the command line, while its summary is printed) the
+        targets are checked and the files stay staged: the commit is done (checked
+        again) by :meth:`DeferredCommits.commit`, or the files are removed.
         """
         interrupt.check()
         self.check()
+        deferred = _DEFERRED.get()
+        if deferred is not None and self._deferrable:
+            self._deferred = True
+            deferred.transactions.append(self)
+            return
+        self._place()
+
+    def _place(self):
         steps = []  # [tmp, path, backup or None, placed]
         current = None
         try:
@@ -827,16 +852,65 @@ class Transaction:
             _fsync_dir(parent)
 
 
+class DeferredCommits:
+    """The commits of one command held back until its summary is out (see
+    :func:`defer_commits`)."""
+
+    def __init__(self):
+        self.transactions = []
+
+    def commit(self):
+        """Put every deferred transaction's files in place, in the order they were
+        committed (each all or nothing, its targets checked again first)."""
+        while self.transactions:
+            tx = self.transactions[0]
+            interrupt.check()
+            tx.check()
+            tx._place()
+            self.transactions.pop(0)
+
+    def discard(self):
+        """Remove the staged files (and created directories) of every transaction not
+        committed; no target is touched."""
+        with _signals_held():
+            while self.transactions:
+                tx = self.transactions.pop()
+                tx._deferred = False
+                tx.discard()
+
+
+_DEFERRED: contextvars.ContextVar[DeferredCommits | None] = contextvars.ContextVar(
+    "fcls_deferred_commits", default=None)
+
+
+@contextlib.contextmanager
+def defer_commits():
+    """A block whose :meth:`Transaction.commit` calls only check and keep the staged
+    files; the caller commits them with the :class:`DeferredCommits` yielded (the
+    command line: after its summary is written and flushed, so a standard output that
+    cannot be written leaves no output). Whatever is not committed when the block ends
+    (an error, an interruption) is removed, and every target is as it was."""
+    deferred = DeferredCommits()
+    token = _DEFERRED.set(deferred)
+    try:
+        yield deferred
+    finally:
+        _DEFERRED.reset(token)
+        deferred.discard()
+
+
 def guarded(fh):
     """A :class:`_GuardedFile` over ``fh`` (for h5py)."""
     return _GuardedFile(fh)
 
 
-def write_files(files, force=None, dirs=()):
+def write_files(files, force=None, dirs=(), deferrable=True):
     """Write ``{path: text or bytes}`` all or nothing (see :class:`Transaction`);
     ``dirs``: planned output directories, created for the files and removed again
-    where the writing fails."""
-    with Transaction(force) as tx:
+    where the writing fails. ``deferrable=False``: committed at once, also inside
+    :func:`defer_commits` (a file the command itself needs in place, as a sweep's
+    spec.json)."""
+    with Transaction(force, deferrable) as tx:
         for d in dirs:
             tx.make_dir(d)
         for path, content in files.items():

@@ -609,6 +609,8 @@ def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
         raise UsageError(f"{out_dir}: cannot create the directory ({exc.strerror})") from None
     done = {}
     tx = outputs.Transaction(force)
+    if created:
+        tx.made_dir(out_dir)  # removed again unless the replays are put in place
     # learning compensators first, so that the rest record any whose replay output is 0
     order = [v for v in learning if v.label in trained] + [v for v in variants
                                                             if v not in learning]
@@ -637,7 +639,7 @@ def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
         tx.commit()  # all or nothing under the final names
     finally:
         tx.discard()
-        if created and not any(out_dir.iterdir()):
+        if created and out_dir.is_dir() and not any(out_dir.iterdir()):
             out_dir.rmdir()
     return outcomes
 

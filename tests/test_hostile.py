@@ -323,6 +323,89 @@ def test_stdout_on_a_full_device(work):
                     "standard output", stdout=full)
 
 
+STDOUT_FULL_WRITERS = [
+    (["report", "a.h5", "-o", "r.html", "--json", "r.json", "--figures", "figs"],
+     ["a.h5"], "r.html"),
+    (["import", "a.csv", "--columns", "t,x_m,v_m,u", "-o", "i.h5"], ["a.csv"], "i.h5"),
+    (["import", "a.csv", "--columns", "t,x_m,v_m,u", "-o", "logs/"], ["a.csv"], "logs"),
+    (["compensate", "a.h5", "--compensator", "coulomb", "-o", "rep"], ["a.h5"], "rep"),
+    (["simulate", "--duration", "1", "-o", "s.h5"], [], "s.h5"),
+    (["identify", "a.h5", "--experiment", "cosine_position", "-o", "p.toml", "--report",
+      "p.html"], ["a.h5"], "p.toml"),
+]
+
+
+@pytest.mark.parametrize("args, inputs, out", STDOUT_FULL_WRITERS,
+                         ids=[f"{a[0]}-{o}" for a, _, o in STDOUT_FULL_WRITERS])
+def test_stdout_full_leaves_no_output(work, args, inputs, out):
+    """``fcls report a.h5 -o r.html > /dev/full`` exited 1 ("standard output: No space
+    left on device") with r.html written and complete (issue #13): the summary is printed
+    and flushed before the outputs are put in place, so the failure leaves none (no
+    temporary file, no directory made for them)."""
+    with open("/dev/full", "w") as full:
+        run_process("stdout_full", work, args, inputs, (), (1,),
+                    "standard output: No space left on device", stdout=full)
+    assert not os.path.lexists(work / out)
+    assert not stray(work)
+
+
+def test_stdout_full_keeps_a_replaced_output(work):
+    """With --force over existing outputs, a full standard output leaves their bytes."""
+    for name in ("r.html", "r.json", "i.h5"):
+        (work / name).write_bytes(b"old " + name.encode())
+    before = {n: sha(work / n) for n in ("r.html", "r.json", "i.h5", "replay/none.h5")}
+    for args, inputs in (
+            (["report", "a.h5", "-o", "r.html", "--json", "r.json", "--force"], ["a.h5"]),
+            (["import", "a.csv", "--columns", "t,x_m,v_m,u", "-o", "i.h5", "--force"],
+             ["a.csv"]),
+            (["compensate", "a.h5", "--compensator", "coulomb", "-o", "replay", "--force"],
+             ["a.h5"])):
+        with open("/dev/full", "w") as full:
+            run_process("stdout_full", work, args, inputs, (), (1,), "standard output",
+                        stdout=full)
+    assert {n: sha(work / n) for n in before} == before
+    assert not (work / "replay" / "coulomb.h5").exists()
+    assert not stray(work)
+
+
+def test_interrupted_while_the_summary_is_printed(work, monkeypatch):
+    """A signal while the summary is printed (before the deferred commit): Aborted!,
+    exit 1, nothing under the output names, the staged files removed."""
+    from fcls_cli import cli
+
+    def interrupted(self, message):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli.Verbosity, "result", interrupted)
+    (work / "r.html").write_bytes(b"old")
+    args = ["report", "a.h5", "-o", "r.html", "--json", "r.json", "--force"]
+    obs = Observer(work, ["a.h5"], ())
+    r = CliRunner().invoke(main, args)
+    record(obs.finish("signals", args, r.exit_code, r.stderr, r.output, (1,),
+                      one_line=False))  # click's empty line, then Aborted!
+    assert r.stderr.strip() == "Aborted!"
+    assert (work / "r.html").read_bytes() == b"old" and not (work / "r.json").exists()
+    assert not stray(work)
+
+
+def test_stdout_quiet_or_a_reader_that_left_still_writes(work):
+    """-q prints nothing, so /dev/full is no error; a reader that has left (`| head`) is
+    not one either: exit 0 and the outputs in place, as before."""
+    with open("/dev/full", "w") as full:
+        run_process("stdout_full", work, ["report", "-q", "a.h5", "-o", "r.html"], ["a.h5"],
+                    ["r.html"], (0,), stdout=full)
+    assert "<html" in (work / "r.html").read_text()
+    read, write = os.pipe()
+    os.close(read)  # the reader has left: every write to the pipe is EPIPE
+    try:
+        run_process("stdout_full", work, ["import", "a.csv", "--columns", "t,x_m,v_m,u",
+                                          "-o", "i.h5"], ["a.csv"], ["i.h5"], (0,),
+                    stdout=write)
+    finally:
+        os.close(write)
+    assert read_log(work / "i.h5").n == 2000
+
+
 def test_unwritable_directory(work, tmp_path):
     ro = tmp_path / "ro"
     ro.mkdir()

@@ -27,7 +27,9 @@ h5py's TypeError. The one-line rule and "nothing written" held.
 The final rename: ``slow_io.py`` pauses in ``os.replace`` onto a final name and creates a
 mark file first; the test polls for the mark and signals while the process is between
 the last interruption check and the rename (or, ``after``, just after the first rename of
-several: the commit puts back what it had done, so nothing is left either).
+several: the commit puts back what it had done, so nothing is left either). The command's
+summary is printed before its commit, so there it is on stdout: the exit status (1) and
+the files are what count.
 """
 
 import os
@@ -91,10 +93,13 @@ def signal_when(argv, cwd, sig, ready, environ=None, timeout=600, **popen):
     return rc, out.read_text(), err.read_text(), seen
 
 
-def assert_interrupted(rc, stdout, stderr):
+def assert_interrupted(rc, stdout, stderr, in_commit=False):
+    """Exit 1, ``Aborted!`` alone; no summary on stdout, but for a signal in the commit
+    (``in_commit``): the summary is printed before the outputs are put in place."""
     assert rc == 1, (rc, stdout, stderr)
     assert [line for line in stderr.splitlines() if line.strip()] == ["Aborted!"], stderr
-    assert "wrote" not in stdout, stdout
+    if not in_commit:
+        assert "wrote" not in stdout, stdout
 
 
 def cli(*args):
@@ -171,7 +176,7 @@ def test_signal_before_the_final_rename(inputs, tmp_path, monkeypatch, sig):
     rc, out, err, seen = signal_when(
         SLOW_IO + args, work, sig, lambda: (mark / "renaming").exists(),
         env(FCLS_TEST_RENAME_DELAY=WRITE_DELAY, FCLS_TEST_RENAME_MARK=mark))
-    assert_interrupted(rc, out, err)
+    assert_interrupted(rc, out, err, in_commit=True)
     assert_nothing_written(work, targets)
     monkeypatch.chdir(work)
     cli(*args)
@@ -188,7 +193,7 @@ def test_signal_just_after_the_final_rename(inputs, tmp_path):
         SLOW_IO + args, work, signal.SIGTERM, lambda: (mark / "renaming").exists(),
         env(FCLS_TEST_RENAME_DELAY=WRITE_DELAY, FCLS_TEST_RENAME_MARK=mark,
             FCLS_TEST_RENAME_AFTER=1))
-    assert_interrupted(rc, out, err)
+    assert_interrupted(rc, out, err, in_commit=True)
     assert read_log(work / "s.h5").n == 3000 and temps(work) == []
 
 
@@ -215,7 +220,7 @@ def test_signal_during_the_renames_of_several_outputs(inputs, tmp_path, name, af
         SLOW_IO + [str(a) for a in args], work, signal.SIGINT,
         lambda: (mark / "renaming").exists(),
         env(FCLS_TEST_RENAME_DELAY=WRITE_DELAY, FCLS_TEST_RENAME_MARK=mark, **extra))
-    assert_interrupted(rc, out, err)
+    assert_interrupted(rc, out, err, in_commit=True)
     assert temps(work) == []
     assert_nothing_written(work, targets)
 
@@ -237,7 +242,7 @@ def test_signal_after_the_first_forced_rename_puts_the_old_files_back(inputs, tm
         lambda: (mark / "renaming").exists(),
         env(FCLS_TEST_RENAME_DELAY=WRITE_DELAY, FCLS_TEST_RENAME_MARK=mark,
             FCLS_TEST_RENAME_AFTER=1))
-    assert_interrupted(rc, out, err)
+    assert_interrupted(rc, out, err, in_commit=True)
     assert {t: (work / t).read_text() for t in targets} == {t: f"old {t}\n" for t in targets}
     assert sorted(p.name for p in work.iterdir()) == sorted(targets)
 

@@ -225,7 +225,8 @@ def _run_planned(spec, study, ex, executor, points, groups, draws, journal, same
             journal.remove()  # --force over another spec's study, or a new study
             outputs.write_files({study / "spec.json": json.dumps(
                 {"spec": json.loads(spec.to_json()), "command": fcls_command,
-                 "points": len(points)}, indent=1, sort_keys=True) + "\n"}, force=True)
+                 "points": len(points)}, indent=1, sort_keys=True) + "\n"}, force=True,
+                deferrable=False)  # in place before the first point: a resume reads it
         done = journal.read()
     except BaseException:
         if executor is None:
