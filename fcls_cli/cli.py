@@ -750,15 +750,15 @@ def keys():
 
 def entry():
     """The ``fcls`` program (``python -m fcls_cli`` too): :data:`main`, then, once the
-    command has ended (its outputs in place, or nothing written), an interrupting signal
-    ends the process at once with the command's own status (:func:`interrupt.hold`),
-    never by the signal (status 143, 129) nor with a traceback from Python's shutdown.
+    command has ended (its outputs in place, or nothing written), the process ends at
+    once with the command's own status (:func:`interrupt.end`): a signal then ends it
+    with that status too, never by the signal (status 143, 129) nor with a traceback
+    from Python's shutdown, which is skipped.
     """
     from fcls_cli import interrupt
 
     try:
         main()
     except SystemExit as exc:
-        interrupt.hold(exc.code)
-        raise
-    interrupt.hold(0)
+        interrupt.end(exc.code)
+    interrupt.end(0)

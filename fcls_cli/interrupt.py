@@ -92,9 +92,10 @@ def hold(status=0):
     exit (a traceback), and ignored, Ctrl-C could not cut a slow exit short (a Dask
     cluster closing). A signal ignored at the start (``nohup``) stays ignored.
 
-    Python restores the default action of a signal with a Python handler only at the
-    very end of its shutdown; before this, a SIGTERM or SIGHUP in that shutdown (its
-    ``atexit`` work) ended the process by the signal (status 143, 129).
+    Python restores the default action of a signal with a Python handler during its
+    shutdown (3.11: after the ``atexit`` work, before the modules are torn down); before
+    this, a SIGTERM or SIGHUP in that shutdown ended the process by the signal (status
+    143, 129). :func:`end` keeps the process out of that window.
     """
     code = status if isinstance(status, int) else (0 if status is None else 1)
 
@@ -113,3 +114,33 @@ def hold(status=0):
             signal.signal(sig, finish)
         except (OSError, ValueError):  # not the main thread
             pass
+
+
+def end(status=0):
+    """End the process now with the command's ``status``, under :func:`hold`'s handler.
+
+    Python's own exit joins the threads, runs the ``atexit`` work, then restores the
+    default signal actions and tears the modules down (0.7 to 0.9 s after a ``report``
+    here): a SIGTERM in that last part ended the process by the signal, status 143,
+    with its outputs whole (24 of 24 tries, 5 to 300 ms after the output appeared). So
+    the threads are joined and the ``atexit`` work run here, the streams flushed, and the
+    process ends with ``os._exit``: nothing is left to tear down (every output is
+    committed and closed by now). A text status (``sys.exit("...")``) is printed to
+    stderr and ends with 1, as Python does.
+    """
+    import atexit
+    import threading
+
+    if isinstance(status, str):
+        with contextlib.suppress(Exception):
+            print(status, file=sys.stderr)
+    code = status if isinstance(status, int) else (0 if status is None else 1)
+    hold(code)
+    for t in threading.enumerate():  # Python waits for non-daemon threads: so do we
+        if t is not threading.main_thread() and not t.daemon:
+            t.join()
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):  # a full or closed stream: exit all the same
+            stream.flush()
+    os._exit(code)

@@ -1456,6 +1456,30 @@ def test_a_signal_after_the_command_ended_changes_nothing(work):
     assert read_log(work / "s.h5").n == 1000
 
 
+def test_the_interpreter_teardown_is_skipped_after_the_command(work):
+    """After the ``atexit`` work Python 3.11 restores the default signal actions and
+    tears the modules down (0.7-0.9 s after a ``report``): a SIGTERM there ended the
+    process by the signal, status 143 (24 of 24 tries, a helper's held-out run). The
+    program now ends with ``os._exit`` once its ``atexit`` work is done, so a module's
+    finaliser that would signal the process in the teardown never runs: status 0."""
+    code = ("import os, signal, sys\n"
+            "class Late:\n"
+            "    def __del__(self):  # runs only in the interpreter's teardown\n"
+            "        os.kill(os.getpid(), signal.SIGTERM)\n"
+            "late = Late()\n"
+            "sys.argv = ['fcls', 'simulate', '--duration', '1', '-o', 's.h5']\n"
+            "from fcls_cli.cli import entry\n"
+            "entry()\n")
+    obs = Observer(work, [], ["s.h5"])
+    r = subprocess.run([sys.executable, "-c", code], cwd=work, env=fcls_env(),
+                       capture_output=True, timeout=300)
+    err = r.stderr.decode("utf-8", "replace")
+    record(obs.finish("signals", ["simulate (signal in the teardown)"], r.returncode, err,
+                      "", (0,), None))
+    assert r.returncode == 0 and err == "", (r.returncode, err)
+    assert read_log(work / "s.h5").n == 1000
+
+
 def test_hostile_tally(tmp_path):
     """The counts, from every case's recorded observation (run last in this module):
     written to ``FCLS_RELIABILITY_JSON`` (key ``hostile``, with each case), and every
