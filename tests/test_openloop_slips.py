@@ -175,7 +175,8 @@ def test_vs_where_the_experiments_friction_levels_differ(tmp_path):
     plant's. vs comes from the low-velocity runs' own rise, fitted with it, not from the
     pools' (the scale of Fc against gross sliding's ~1.03, in the source).
 
-    Measured: see the asserts. With the pools' rise the slips put vs at -23 % on the
+    Measured (228b11f): vs -0.5 % (se 3.0 %), the scale 1.057, Fs_pos / Fs_neg +0.2 % /
+    +0.1 % of the ramps' level. With the pools' rise the slips put vs at -23 % on the
     held-out trial-17 set P1 (whose experiments' levels differed by 2.4 %).
     """
     t = F.RIG_LIKE.truth
@@ -194,6 +195,6 @@ def test_vs_where_the_experiments_friction_levels_differ(tmp_path):
     pl = doc["plant"]
     assert "vs" in pl, doc["not_identified"].get("vs")
     assert "fitted with vs, the slips' own Fc at" in doc["source"]["vs"]
-    assert abs(pl["vs"] / t.vs - 1) < 0.10, pl["vs"]
-    for key in ("Fs_pos", "Fs_neg"):  # the ramps' level
-        assert abs(pl[key] / (1.02 * getattr(t, key)) - 1) < 0.03, (key, pl[key])
+    assert abs(pl["vs"] / t.vs - 1) < 0.08, pl["vs"]  # measured -0.5 %
+    for key in ("Fs_pos", "Fs_neg"):  # the ramps' level; measured +0.2 %, +0.1 %
+        assert abs(pl[key] / (1.02 * getattr(t, key)) - 1) < 0.02, (key, pl[key])

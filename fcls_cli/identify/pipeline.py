@@ -818,16 +818,30 @@ def identify(paths, experiment=None, assume=None, options=None):
         g, r, left, right = search(g0)
         vs, c_min = math.exp(r.x), float(r.fun)
         fs = exact[round(r.x, 12)][1]
-        prof = {}  # open loop: log vs -> (Fs, Fc scale) at the neighbours, profiled
+        prof = {}  # open loop: the neighbours' (Fs, Fc scale, error), the scale profiled
+
+        def neighbours(v0):
+            """The neighbours of ``v0`` (x/÷ SHOOT_STEP), each at its profiled scale."""
+            out = {}
+            for k, v in ((0, v0 / SHOOT_STEP), (2, v0 * SHOOT_STEP)):
+                f_ = fs_matched_at(v, plant) if lg_lo <= math.log(v) <= lg_hi else None
+                out[k] = (f_, *profile(v, f_)[::-1]) if f_ else (None, 1.0, math.inf)
+            return out
+
         if kind == "open" and fs:  # the scale again at the exact Fs, then its neighbours'
             c_min, ratio[0] = profile(vs, fs)
-            for k, v in ((0, vs / SHOOT_STEP), (2, vs * SHOOT_STEP)):
-                f_ = fs_matched_at(v, plant)
-                prof[k] = (f_, profile(v, f_)[1] if f_ else 1.0)
-            left, right = (wins.cost(at(vs / SHOOT_STEP, prof[0][0], prof[0][1]))
-                           if prof[0][0] else math.inf,
-                           wins.cost(at(vs * SHOOT_STEP, prof[2][0], prof[2][1]))
-                           if prof[2][0] else math.inf)
+            prof = neighbours(vs)
+            # the walk ran at one scale; where a neighbour's profiled error is lower, the
+            # valley runs on: walk on along the profile
+            for _ in range(SHOOT_WALK):
+                k = 0 if prof[0][2] < prof[2][2] else 2
+                if not prof[k][2] < c_min:
+                    break
+                vs = vs / SHOOT_STEP if k == 0 else vs * SHOOT_STEP
+                g = math.log(vs)
+                fs, ratio[0], c_min = prof[k]
+                prof = neighbours(vs)
+            left, right = prof[0][2], prof[2][2]
         where = ", ".join(dict.fromkeys(e.path for e, *_ in getattr(wins, "items", [])))
         where = where or r3[0].path
         how = ("closed loop, multiple shooting, " + ("encoder position error, best "
