@@ -84,6 +84,16 @@ def _imported(tmp_path, recs):
     return logs
 
 
+def _identified(tmp_path, logs):
+    """``fcls identify`` of ``logs``: the params document, vs identified."""
+    out = tmp_path / "p.toml"
+    r = CliRunner().invoke(main, ["identify", *logs, "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    doc = tomllib.loads(out.read_text())
+    assert "vs" in doc["plant"], doc["not_identified"].get("vs")
+    return doc
+
+
 def _experiments(tmp_path, truth, experiment, runs, seed, variation, **kw):
     """Foreign runs of one experiment: exported, imported and conditioned."""
     recs = F.rig_set(tmp_path / "csv", truth, F.Sensors(encoder_resolution=5e-6,
@@ -153,13 +163,8 @@ def test_vs_with_run_to_run_variation_and_an_odd_first_run(tmp_path):
                      variation=0.03, low_velocity={"shape": "triangle", "amplitude": 0.05,
                                                    "period": 6.0, "cycles": 1},
                      **rig.overrides)
-    logs = _imported(tmp_path, recs)
-    out = tmp_path / "p.toml"
-    r = CliRunner().invoke(main, ["identify", *logs, "-o", str(out)])
-    assert r.exit_code == 0, r.output
-    doc = tomllib.loads(out.read_text())
+    doc = _identified(tmp_path, _imported(tmp_path, recs))
     pl = doc["plant"]
-    assert "vs" in pl, doc["not_identified"].get("vs")
     assert abs(pl["vs"] / t.vs - 1) < 0.10, pl["vs"]  # measured -0.3 %; the issue's 25 %
     for key in ("Fs_pos", "Fs_neg", "Fc_pos", "Fc_neg"):
         assert abs(pl[key] / getattr(t, key) - 1) < 0.03, (key, pl[key])  # measured <= 1.2 %
@@ -187,13 +192,8 @@ def test_vs_where_the_experiments_friction_levels_differ(tmp_path):
         recs += F.rig_set(tmp_path / "csv", t.scaled(f), F.RIG_LIKE.sensors,
                           runs_per_experiment=2, seed=41, experiments=(exp,),
                           raw=F.RIG_LIKE.raw, **F.RIG_LIKE.overrides)
-    logs = _imported(tmp_path, recs)
-    out = tmp_path / "p.toml"
-    r = CliRunner().invoke(main, ["identify", *logs, "-o", str(out)])
-    assert r.exit_code == 0, r.output
-    doc = tomllib.loads(out.read_text())
+    doc = _identified(tmp_path, _imported(tmp_path, recs))
     pl = doc["plant"]
-    assert "vs" in pl, doc["not_identified"].get("vs")
     assert "fitted with vs, the slips' own Fc at" in doc["source"]["vs"]
     assert abs(pl["vs"] / t.vs - 1) < 0.08, pl["vs"]  # measured -0.5 %
     for key in ("Fs_pos", "Fs_neg"):  # the ramps' level; measured +0.2 %, +0.1 %
