@@ -394,3 +394,19 @@ def test_read_log_validates_runs(tmp_path, mapping):
         msg = str(exc.value)
         assert str(bad) in msg and "/runs" in msg and "\n" not in msg, (name, msg)
         fails(invoke("info", bad), 1, bad)
+
+
+def test_explicit_columns_override_the_mappings(tmp_path, mapping):
+    """``--columns`` given with a ``--mapping`` wins for the signals it names (the mapping
+    is a default: README), in the data and in the recorded config; the mapping's other
+    columns stay. Here u comes from column 2 (the tacho) instead of "current"."""
+    rows = raw_rows(300, seed=4)
+    src = write_csv(tmp_path / "rig.csv", rows)
+    out = tmp_path / "rig.h5"
+    r = invoke("import", src, "--mapping", mapping, "--columns", "t=0,x_m=1,v_m=2,u=2",
+               "-o", out)
+    assert r.exit_code == 0, r.output
+    log = read_log(out)
+    np.testing.assert_array_equal(log.signals["u"], rows[:, 2])  # not rows[:, 3]
+    np.testing.assert_array_equal(log.signals["x_m"], GAIN_X * (rows[:, 1] - OFF_X))
+    assert log.config["import"]["columns"]["u"] in (2, "2")

@@ -813,9 +813,7 @@ def identify(paths, experiment=None, assume=None, options=None):
             return g + float(r_.x[0]) * step
 
         g0 = math.log(grid[int(np.argmin(cost))])
-        if kind == "open":
-            g0 = joint_start(g0)
-        g, r, left, right = search(g0)
+        g, r, left, right = search(g0)  # at the pools' rise (scale 1)
         vs, c_min = math.exp(r.x), float(r.fun)
         fs = exact[round(r.x, 12)][1]
         prof = {}  # open loop: the neighbours' (Fs, Fc scale, error), the scale profiled
@@ -828,11 +826,24 @@ def identify(paths, experiment=None, assume=None, options=None):
                 out[k] = (f_, *profile(v, f_)[::-1]) if f_ else (None, 1.0, math.inf)
             return out
 
-        if kind == "open" and fs:  # the scale again at the exact Fs, then its neighbours'
-            c_min, ratio[0] = profile(vs, fs)
+        if kind == "open" and fs:
+            # two starts, the better kept (the scale profiled at each): the minimum at
+            # scale 1, and the joint search of vs and the scale (whose interpolated Fs(vs)
+            # can mislead it: on fcls's own rig-like logs it ended at 0.0293 where scale
+            # 1 had 0.0236)
+            best = (*profile(vs, fs), vs, fs, g)
+            exact.clear()  # the walk's errors at scale 1: the joint search walks at its own
+            g_b = joint_start(g0)
+            g_b, r_b, _, _ = search(g_b)
+            fs_b = exact[round(r_b.x, 12)][1]
+            if fs_b:
+                got = profile(math.exp(r_b.x), fs_b)
+                if got[0] < best[0]:
+                    best = (*got, math.exp(r_b.x), fs_b, g_b)
+            c_min, ratio[0], vs, fs, g = best
             prof = neighbours(vs)
-            # the walk ran at one scale; where a neighbour's profiled error is lower, the
-            # valley runs on: walk on along the profile
+            # where a neighbour's profiled error is lower, the valley runs on: walk on
+            # along the profile
             for _ in range(SHOOT_WALK):
                 k = 0 if prof[0][2] < prof[2][2] else 2
                 if not prof[k][2] < c_min:
@@ -841,6 +852,19 @@ def identify(paths, experiment=None, assume=None, options=None):
                 g = math.log(vs)
                 fs, ratio[0], c_min = prof[k]
                 prof = neighbours(vs)
+            # then the vertex of the profile's parabola through the three, if lower
+            c3 = [prof[0][2], c_min, prof[2][2]]
+            if np.all(np.isfinite(c3)):
+                a2, a1, _ = np.polyfit([g - step, g, g + step], c3, 2)
+                g_v = -a1 / (2.0 * a2) if a2 > 0 else g
+                f_v = fs_matched_at(math.exp(g_v), plant) if 0.05 * step < abs(g_v - g) < step \
+                    else None
+                if f_v:
+                    got = profile(math.exp(g_v), f_v)
+                    if got[0] < c_min:
+                        c_min, ratio[0] = got
+                        vs, fs, g = math.exp(g_v), f_v, g_v
+                        prof = neighbours(vs)
             left, right = prof[0][2], prof[2][2]
         where = ", ".join(dict.fromkeys(e.path for e, *_ in getattr(wins, "items", [])))
         where = where or r3[0].path
@@ -864,12 +888,16 @@ def identify(paths, experiment=None, assume=None, options=None):
             # the slips' errors at vs and at vs x/÷ SHOOT_STEP: the test, then the SE
             pts = [vs / SHOOT_STEP, vs, vs * SHOOT_STEP]
             fs_pts = [prof[0][0], fs, prof[2][0]] if fs else [None, None, None]
-            c_pts = [prof[0][1], ratio[0], prof[2][1]] if fs else [1.0] * 3
+            # the test and the SE along vs at the minimum's own scale (as before at scale
+            # 1): with the scale profiled at the neighbours too the valley's slope took the
+            # dip away on fcls's own rig-like logs (lowest in 92 %, where it was 100 %)
+            c_pts = [ratio[0]] * 3
             per = [wins.errors(at(v, f, c)) if f else None
                    for v, f, c in zip(pts, fs_pts, c_pts, strict=True)] if fs else [None] * 3
             share = _minimum_share(wins, [per[1], per[0], per[2]], rng)
             sharp = np.isfinite(c_min) and share >= OPEN_SHARE
-            test = f"; lowest in {share:.0%} of the slips resampled, need {OPEN_SHARE:.0%}"
+            test = (f"; lowest in {share:.0%} of the slips resampled at its Fc scale, need "
+                    f"{OPEN_SHARE:.0%}")
             src += test
         if not (fs and inside and sharp):
             why = (f"the slips of the {exp_name} runs do not single out a vs (error "
