@@ -48,6 +48,8 @@ OPEN_SHARE, OPEN_RESAMPLES = 0.95, 400  # open-loop slips: the minimum must stay
 RATIO_RANGE, RATIO_STEP = (0.85, 1.15), 0.03  # open-loop slips: the low-velocity runs' Fc
 # relative to gross sliding's, fitted with vs (the Stribeck rise Fs/Fc of their own runs)
 RATIO_XATOL, RATIO_EVALS = 2e-3, 60  # its profile's tolerance; the joint search's evaluations
+RATIO_SKIP = 0.01  # the joint search is skipped where the scale at the scale-1 minimum is this
+# close to 1 (make bench's 40 rig logs: 1.001; its 40-log identify 71 s with it, target 60)
 STEP1_WINDOW = 50  # samples: step 1's integrated form where the velocity estimate is noisy
 NOISY_TACHO = 5e-3  # rad/s: above this tacho noise, steps 2 and 3 avoid the acceleration
 UNITS = {p.name: p.units for p in PLANT}
@@ -832,14 +834,15 @@ def identify(paths, experiment=None, assume=None, options=None):
             # can mislead it: on fcls's own rig-like logs it ended at 0.0293 where scale
             # 1 had 0.0236)
             best = (*profile(vs, fs), vs, fs, g)
-            exact.clear()  # the walk's errors at scale 1: the joint search walks at its own
-            g_b = joint_start(g0)
-            g_b, r_b, _, _ = search(g_b)
-            fs_b = exact[round(r_b.x, 12)][1]
-            if fs_b:
-                got = profile(math.exp(r_b.x), fs_b)
-                if got[0] < best[0]:
-                    best = (*got, math.exp(r_b.x), fs_b, g_b)
+            if abs(best[1] - 1.0) > RATIO_SKIP:  # else the rise there is the pools' already
+                exact.clear()  # the walk's errors at scale 1: the joint search walks at its own
+                g_b = joint_start(g0)
+                g_b, r_b, _, _ = search(g_b)
+                fs_b = exact[round(r_b.x, 12)][1]
+                if fs_b:
+                    got = profile(math.exp(r_b.x), fs_b)
+                    if got[0] < best[0]:
+                        best = (*got, math.exp(r_b.x), fs_b, g_b)
             c_min, ratio[0], vs, fs, g = best
             prof = neighbours(vs)
             # where a neighbour's profiled error is lower, the valley runs on: walk on
