@@ -1,5 +1,5 @@
 """Allow ``python -m fcls_cli``."""
 
-from fcls_cli.cli import entry
+from fcls_cli.launch import entry
 
 entry()

@@ -190,6 +190,14 @@ def _outputs(v, force):
         yield
 
 
+def flag_text(flags, level):
+    """A run's health flags for its summary line: the first, and how many more (all of
+    them with -v; the report and its JSON list every one with its limit)."""
+    if level >= 1 or len(flags) == 1:
+        return "; ".join(flags)
+    return f"{flags[0]}; and {len(flags) - 1} more (-v, or the report, lists them)"
+
+
 class Verbosity:
     """-q/-v setting shared by the subcommands."""
 
@@ -417,7 +425,7 @@ def compensate(v, log, out_dir, specs, params_file, sets, train_periods, weights
         for ev in o.events:
             line += f"  [{ev['reason']} at t = {ev['t']:.3f} s]"
         if o.flags and not o.events:
-            line += f"  flagged: {'; '.join(o.flags)}"
+            line += f"  flagged: {flag_text(o.flags, v.level)}"
         v.result(line)
     for label, reason in getattr(outcomes, "not_run", {}).items():
         v.result(f"{label:<16} not run: {reason}")
@@ -502,7 +510,7 @@ def report(v, logs, out, json_path, csv_path, baseline, title, thesis, pre, post
                 line += f"  {e.diverged}"
             rest = [f for f in e.flags if f != e.diverged]
             if rest:
-                line += f"  flagged: {'; '.join(rest)}"
+                line += f"  flagged: {flag_text(rest, v.level)}"
             v.result(line)
         for label, reason in getattr(sc, "not_run", {}).items():
             v.result(f"  [{sc.index}] {label:<16} not run: {reason}")

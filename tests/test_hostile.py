@@ -1442,7 +1442,7 @@ def test_a_signal_after_the_command_ended_changes_nothing(work):
             "    time.sleep(120)  # a slow exit (a cluster closing): cut short, not waited\n"
             "atexit.register(late)\n"
             "sys.argv = ['fcls', 'simulate', '--duration', '1', '-o', 's.h5']\n"
-            "from fcls_cli.cli import entry\n"
+            "from fcls_cli.launch import entry\n"
             "entry()\n")
     obs = Observer(work, [], ["s.h5"])
     t0 = time.monotonic()
@@ -1468,7 +1468,7 @@ def test_the_interpreter_teardown_is_skipped_after_the_command(work):
             "        os.kill(os.getpid(), signal.SIGTERM)\n"
             "late = Late()\n"
             "sys.argv = ['fcls', 'simulate', '--duration', '1', '-o', 's.h5']\n"
-            "from fcls_cli.cli import entry\n"
+            "from fcls_cli.launch import entry\n"
             "entry()\n")
     obs = Observer(work, [], ["s.h5"])
     r = subprocess.run([sys.executable, "-c", code], cwd=work, env=fcls_env(),
@@ -1495,3 +1495,45 @@ def test_hostile_tally(tmp_path):
     assert counts["cases"] >= 100, counts
     assert counts["unclean"] == 0 and counts["clean"] == counts["cases"], [
         c.record() for c in CASES if not c.clean]
+
+
+def test_a_signal_while_the_program_starts_is_an_interruption(work):
+    """A Ctrl-C while the command line is still being imported (most of a second: click,
+    numpy, h5py, numba) raised KeyboardInterrupt inside an import, a traceback (held-out
+    trial V, ``simulate`` signalled at 0.8 s). The entry point routes the signals before
+    it imports anything heavy: the signal, sent here before the import starts, ends the
+    program as an interruption does (exit 1, "Aborted!", nothing written)."""
+    code = ("import os, signal, sys\n"
+            "from fcls_cli.launch import route_signals\n"
+            "route_signals()\n"
+            "os.kill(os.getpid(), signal.SIGINT)\n"
+            "sys.argv = ['fcls', 'simulate', '--duration', '1', '-o', 's.h5']\n"
+            "from fcls_cli.launch import entry\n"
+            "entry()\n")
+    for sig in ("SIGINT", "SIGTERM", "SIGHUP"):
+        obs = Observer(work, [], ["s.h5"])
+        r = subprocess.run([sys.executable, "-c", code.replace("SIGINT", sig)], cwd=work,
+                           env=fcls_env(), capture_output=True, timeout=300)
+        err = r.stderr.decode("utf-8", "replace")
+        record(obs.finish("signals", [f"simulate ({sig} at start-up)"], r.returncode, err,
+                          "", (1,), "Aborted!", one_line=False))
+        assert (r.returncode, err) == (1, "Aborted!\n"), (sig, r.returncode, err)
+        assert not list(work.glob("*s.h5*"))
+
+
+@pytest.mark.parametrize("delay", [0.3, 0.6, 1.0])
+def test_ctrl_c_at_any_moment_of_the_start_ends_cleanly(work, delay):
+    """The real program (``python -m fcls_cli``) interrupted early, in its imports or its
+    first work: exit 1, one line on stderr, no traceback, nothing under the output's name.
+    (Before about 0.1 s the interpreter itself is starting and importing the package's
+    ``__init__`` (40 ms measured): a signal there has Python's own default.)"""
+    p = subprocess.Popen([sys.executable, "-m", "fcls_cli", "simulate", "--duration", "30",
+                          "-o", "s.h5"], cwd=work, env=fcls_env(), stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE)
+    time.sleep(delay)
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=300)
+    err = err.decode("utf-8", "replace")
+    assert p.returncode == 1, (p.returncode, err)
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert not list(work.glob("*s.h5*"))

@@ -80,6 +80,27 @@ def test_cli_writes_a_params_file_that_simulate_uses(ideal, tmp_path):
     assert r.exit_code == 0, r.output
 
 
+def test_sample_data_fs_and_vs_uncertainties_cover_their_errors():
+    """On the shipped sample data (``make demo``'s identification) the cosine experiment
+    hardly determines vs: step 3 on it repeated at vs x/÷ 1.25 moves by 0.21 x as much
+    (measured). vs's standard error comes from that slope (measured 18 %, error +9.9 %),
+    not from the logged value's own 3.5 % as if h were proportional to vs; Fs's carries
+    vs's and a floor from the breakaway's timing (7 identical ramps: it was 1.6e-11 N m,
+    error -0.11 %, measured 0.46 %)."""
+    from pathlib import Path
+
+    from fcls_cli.sampledata import LAB
+
+    root = Path(__file__).resolve().parents[1] / "sample_data"
+    res = identify(sorted(root.glob("ident_*.h5")))
+    for name, low, high in (("vs", 0.10, 0.30), ("Fs", 0.002, 0.02)):
+        est = res.estimates[name]
+        err = est.value / LAB[name] - 1.0
+        assert low <= est.std / est.value <= high, (name, est.std / est.value)
+        assert abs(err) <= 2.0 * est.std / est.value, (name, err, est.std / est.value)
+    assert "d ln h / d ln vs = 0.21" in res.estimates["vs"].source
+
+
 def test_coarse_encoder_sigma0_not_identifiable(tmp_path):
     path = tmp_path / "pre.h5"
     simulate(make_config("run.duration=10", "sensors.encoder_resolution=1.32e-5",

@@ -72,7 +72,7 @@ def test_wheel_holds_every_module_and_template(wheel):
     assert {n.split("/")[0] for n in names} == {"fcls_cli", wheel.name.split("-py3")[0]
                                                 + ".dist-info"}
     entry_points = next(n for n in names if n.endswith(".dist-info/entry_points.txt"))
-    assert "fcls = fcls_cli.cli:entry" in zipfile.ZipFile(wheel).read(entry_points).decode()
+    assert "fcls = fcls_cli.launch:entry" in zipfile.ZipFile(wheel).read(entry_points).decode()
 
 
 @pytest.mark.slow

@@ -656,3 +656,16 @@ def test_json_of_a_drifting_plant(tmp_path):
     checks = [c for c in run["health"] if c["name"] == "estimate a_hat"]
     assert checks and "for the plant's drift" in checks[0]["text"]
     assert isinstance(checks[0]["failed"], bool)
+
+
+def test_summary_line_names_the_first_flag_and_counts_the_rest():
+    """A diverged lugre4 on make demo's replay has 9 flags: its summary line was 1,500
+    characters. The line gives the first and the count; -v gives all; the report lists
+    every one."""
+    from fcls_cli.cli import flag_text
+
+    flags = ["actuator saturated 100 %", "u_comp outside [-4.8, 4.8] V", "theta1 grows"]
+    assert flag_text(flags, 0) == ("actuator saturated 100 %; and 2 more (-v, or the report, "
+                                   "lists them)")
+    assert flag_text(flags, 1) == "; ".join(flags)
+    assert flag_text(flags[:1], 0) == flags[0]

@@ -44,7 +44,7 @@ README = (ROOT / "README.md").read_text(encoding="utf-8")
 # cover another platform's floating point (another numba/LLVM, BLAS) moving a value by a
 # few digits in its last places (and an early-stopping period by one).
 ACCURACY_MARGIN = {"J": 0.1, "Fc": 0.1, "sigma2": 0.1, "Fs": 0.1, "sigma0": 0.1,
-                   "vs": 1.0}  # percentage points; vs: its bootstrap standard error is 3.5 %
+                   "vs": 1.0}  # percentage points; vs: its standard error is 18 %
 FACTOR_MARGIN = 0.03  # relative
 
 # Lines of the README's ```sh blocks that are not `fcls ...` commands, and why they are
@@ -116,7 +116,7 @@ def fcls_env(bin_dir):
 def fcls_on_path(directory):
     """A ``fcls`` script (what the entry point does) running this checkout's package."""
     script = Path(directory) / "fcls"
-    script.write_text(f"#!{sys.executable}\nimport sys\nfrom fcls_cli.cli import entry\n"
+    script.write_text(f"#!{sys.executable}\nimport sys\nfrom fcls_cli.launch import entry\n"
                       "sys.exit(entry())\n")
     script.chmod(script.stat().st_mode | stat.S_IXUSR)
     return Path(directory)

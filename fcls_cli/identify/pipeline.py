@@ -33,6 +33,8 @@ DEFAULT_BAND = 1e-4  # rad: step 2's rest band with an ideal encoder and no sigm
 SETTLE_EFOLDS = 30.0 # step 1: bristle e-fold distances (Fc/sigma0) to skip after a reversal
 II_ITERATIONS, II_TOL = 12, 0.03  # step 3's correction by simulation: iterations (8 stopped
 # 0.03 % short on the sample data, where h(vs) is flat), tolerance
+II_PROBE, II_MAX_RSE = 1.25, 0.5  # its standard error: the slope of h at vs x/÷ this; beyond
+# this relative standard error vs is not identified
 VS_RANGE = (1e-4, 1.0)  # rad/s: where the multiple-shooting fit looks for vs
 SHOOT_NODES, SHOOT_GRID, SHOOT_RAMPS = 9, 41, 2  # Fs(vs) nodes, vs grid, ramps matched
 SHOOT_RUNS = 8  # ... in each of this many runs at most (per direction where Fs differs)
@@ -636,24 +638,65 @@ def identify(paths, experiment=None, assume=None, options=None):
         p["substeps"] = own_substeps or openloop.resolving_substeps(p.get("J"), s0, dt_log)
         return p
 
-    def match(e, plant, rows, horizon=None, xtol=1e-6):
+    def match(e, plant, rows, horizon=None, xtol=1e-6, timing=False):
         """Step 2 by simulation on ``rows`` of a run's first pass (:func:`steps.step2_matched`)."""
         first = firsts[e.path]
         return steps.step2_matched(
             e.log.signals["t"], e.log.signals["u"], e.log.signals["x_m"], km, plant,
             first.diagnostics["band"], e.resolution, rows,
-            source=f"{e.path} (torque_ramps)", horizon=horizon, xtol=xtol)
+            source=f"{e.path} (torque_ramps)", horizon=horizon, xtol=xtol, timing=timing)
 
-    def run2_matched():
-        """Step 2 again: each ramp's Fs from its breakaway moment, by simulation."""
+    def matched_plant():
+        """The plant the ramps are matched on: :func:`sim_plant` with vs and Fc per direction."""
         plant = sim_plant(bristle_stiffness())
         for k in ("vs", "Fc_pos", "Fc_neg"):
             if val(k) is not None:
                 plant[k] = val(k)
+        return plant
+
+    def run2_matched():
+        """Step 2 again: each ramp's Fs from its breakaway moment, by simulation."""
+        plant = matched_plant()
         runs = [e for e in r2 if e.path in firsts]
         return per_run(result, 2, "Fs", runs,
-                       lambda e: match(e, plant, firsts[e.path].diagnostics["ramps"]),
+                       lambda e: match(e, plant, firsts[e.path].diagnostics["ramps"],
+                                       timing=True),
                        need=("J", "Fc", "sigma2", "vs"))
+
+    def with_model_error(step2):
+        """``step2`` (Fs matched at the plain or checked step-3 vs, or an assumed one) with
+        each Fs's standard error widened, in quadrature, by what the match does not know:
+        vs within its standard error (Fs(vs) at vs x/÷ (1 + its relative SE), half the
+        difference) and sigma1, the damping rule's (:func:`sigma1_spread`)."""
+        if step2 is None or step2.status != "ran" or "Fs" not in step2.estimates:
+            return step2
+        plant, vs = matched_plant(), val("vs")
+        keys = [k for k in ("Fs_pos", "Fs_neg") if k in step2.estimates] or ["Fs"]
+        fs = tuple(step2.estimates[k].value for k in keys)
+        if len(fs) == 1:
+            fs = (fs[0], fs[0]) if per_direction_fs else fs
+        n_dir = 2 if per_direction_fs else 1
+        move, text = [0.0] * n_dir, ""
+        vs_est = result.estimates.get("vs")
+        if "vs" not in assume and vs_est is not None and vs_est.std:
+            r = 1.0 + vs_est.std / vs
+            got = [fs_matched_at(vs * f, plant) for f in (1.0 / r, r)]
+            if all(got):
+                move = [0.5 * abs(got[1][i] - got[0][i]) for i in range(n_dir)]
+                text = (f"; with vs within its standard error (x/÷ {r:.3g}) Fs moves by "
+                        + _per_direction(move, fs[:n_dir]))
+        s1, s1_text = sigma1_spread(vs, plant, fs[:n_dir])
+        text += s1_text
+        for i, k in enumerate(keys):
+            e = step2.estimates[k]
+            j = min(i, n_dir - 1)
+            e.std = math.hypot(e.std or 0.0, move[j], s1[j])
+            e.source += text + (", in its standard error" if not s1_text and text else "")
+        if keys != ["Fs"] and "Fs" in step2.estimates:
+            f = step2.estimates["Fs"]
+            f.std = math.hypot(*(step2.estimates[k].std for k in keys)) / 2
+            f.source += text
+        return step2
 
     per_direction_fs = False
 
@@ -1070,6 +1113,36 @@ def identify(paths, experiment=None, assume=None, options=None):
         return per_run(result, 3, "vs", r3, lambda e: step3_on(e, rng),
                        need=("J", "Fc", "Fs", "sigma2"))
 
+    def slope_of(vs, h_at):
+        """``d ln h / d ln vs``: least squares in log-log over the simulated points within
+        vs x/÷ II_PROBE (the probes and the iterations near vs; a probe whose run has no
+        usable steady sliding drops out). 0 where they span less than a factor 1.2."""
+        pts = [(math.log(v), math.log(h)) for v, h in h_at.items()
+               if h and vs / II_PROBE / 1.001 <= v <= vs * II_PROBE * 1.001]
+        if len(pts) < 2 or max(p[0] for p in pts) - min(p[0] for p in pts) < math.log(1.2):
+            return 0.0
+        x, y = np.array(pts).T
+        return float(np.polyfit(x, y, 1)[0])
+
+    def indirect_se(vs, target, se_h, h_of, h_at):
+        """vs's standard error from the indirect inference: ``se(ln vs) = se(ln h) / s``,
+        ``s = d ln h / d ln vs`` from step 3 on the experiment simulated at vs x/÷
+        II_PROBE, ``se(ln h)`` the logged value's own with the match's tolerance (uniform
+        within ±II_TOL) in quadrature. Where h hardly depends on vs (the stick hunts over
+        the steady range, as on ``make demo``'s sample data: vs 0.006 to 0.012 all give
+        the logged value within 4 %), vs is barely determined and its standard error says
+        so; beyond II_MAX_RSE it is not identified. Returns ``(se, why_not)``."""
+        for f in (1.0 / II_PROBE, II_PROBE):
+            h_of(vs * f)
+        s = slope_of(vs, h_at)
+        rel_h = math.hypot((se_h or 0.0) / target, II_TOL / math.sqrt(3.0))
+        if s <= 0 or rel_h / s > II_MAX_RSE:
+            probes = ", ".join(f"{v:.3g} -> {'none' if h_at.get(v) is None else f'{h_at[v]:.3g}'}"
+                               for v in (vs * (1.0 / II_PROBE), vs, vs * II_PROBE))
+            return None, (f"that relation hardly depends on vs here ({probes} rad/s): its "
+                          f"standard error would exceed {II_MAX_RSE:.0%}")
+        return vs * rel_h / s, ""
+
     def run3_indirect(plain):
         """vs such that step 3 on the simulated experiment gives what it gave on the log.
 
@@ -1091,6 +1164,18 @@ def identify(paths, experiment=None, assume=None, options=None):
         p.setdefault("sigma0", s0)
         p.setdefault("sigma1", max(damping_sigma1(s0), 0.0))
         vs, history = target, []
+        h_at = {}  # vs -> step 3 on the simulated experiment (None: no steady sliding)
+
+        def h_of(v):
+            if v not in h_at:
+                p["vs"] = v
+                sim = condition("cosine_position", e3.path, simulate(experiment_config(e3, p)))
+                try:
+                    h_at[v] = step3_on(sim, np.random.default_rng(opt.seed)).estimates["vs"].value
+                except ValueError:  # no steady sliding in the simulated run
+                    h_at[v] = None
+            return h_at[v]
+
         for _ in range(II_ITERATIONS):
             p["vs"] = vs
             cfg = experiment_config(e3, p) if len(r3) == 1 else \
@@ -1101,19 +1186,31 @@ def identify(paths, experiment=None, assume=None, options=None):
                                             "checked by simulation: biased where the stick "
                                             "hunts near vs")
                 return plain
-            sim = condition("cosine_position", e3.path, simulate(cfg))
-            h = step3_on(sim, np.random.default_rng(opt.seed)).estimates["vs"].value
+            h = h_of(vs)
             history.append((vs, h))
             if not h:
                 break
             ratio = target / h
             if abs(ratio - 1.0) <= II_TOL:  # h is a little rugged in vs (the stick slips)
-                se = None if est.std is None else est.std * vs / target
                 src = (f"{est.source}; corrected by simulation: step 3 on the identified "
                        f"plant's own experiment gives {h:.4g} rad/s for vs = {vs:.4g} "
                        f"(the logged value {target:.4g}), {len(history)} iterations")
-                plain.estimates["vs"] = steps.Estimate("vs", vs, se, "rad/s", src)
                 plain.diagnostics["indirect"] = history
+                se, why = indirect_se(vs, target, est.std, h_of, h_at)
+                if why:
+                    plain.estimates["vs"] = steps.Estimate(
+                        "vs", None, None, "rad/s", src, identified=False,
+                        reason=f"step 3 gives {target:.3g} rad/s, reproduced by simulation at "
+                               f"vs = {vs:.3g}, but {why}")
+                    return plain
+                probe = [h_at.get(vs * f) for f in (1.0 / II_PROBE, II_PROBE)]
+                src += (f"; its standard error through the slope of that relation: vs x/÷ "
+                        f"{II_PROBE:g} gives " + " and ".join(
+                            "no steady-state value" if h_ is None else f"{h_:.4g} rad/s"
+                            for h_ in probe)
+                        + f" (d ln h / d ln vs = {slope_of(vs, h_at):.2g}), with the "
+                        f"{II_TOL:.0%} tolerance of the match")
+                plain.estimates["vs"] = steps.Estimate("vs", vs, se, "rad/s", src)
                 return plain
             vs *= min(3.0, max(1.0 / 3.0, ratio)) ** 0.7  # damped: h grows faster than vs
         why = (f"step 3 gives {target:.3g} rad/s, but simulating the identified plant's own "
@@ -1205,7 +1302,7 @@ def identify(paths, experiment=None, assume=None, options=None):
             checked = run3_indirect(next(s for s in result.steps if s.step == 3))
             keep(checked)
             if "vs" in result.estimates and checked.diagnostics.get("indirect"):
-                keep(run2_matched())
+                keep(with_model_error(run2_matched()))
         elif shot3 is not None:  # neither way: both reasons
             before = result.not_identified.get("vs")
             keep(shot3)
@@ -1225,7 +1322,7 @@ def identify(paths, experiment=None, assume=None, options=None):
         if "vs" in result.not_identified and r3 and r3[0].noisy:
             result.not_identified["vs"] += gain_hint(r3[0], val("Fc"), val("Fs"), km)
     if have2 and "vs" in result.assumed and bristle_stiffness():
-        keep(run2_matched())
+        keep(with_model_error(run2_matched()))
     peak_caveat(result, bristle_stiffness() is not None)
     if val("sigma0") is not None and val("J") is not None and "sigma1" not in assume:
         s1 = damping_sigma1(val("sigma0"))

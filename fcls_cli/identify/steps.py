@@ -385,7 +385,7 @@ def _crossing(x, x0, level):
 
 
 def step2_matched(t, u_held, x_m, km, plant, band, resolution, rows, source="",
-                  horizon=None, xtol=1e-6):
+                  horizon=None, xtol=1e-6, timing=False):
     """Fs per ramp by matching the simulated breakaway moment to the measured one.
 
     Under a ramp a LuGre stick leaves its rest band *before* the friction reaches
@@ -406,6 +406,11 @@ def step2_matched(t, u_held, x_m, km, plant, band, resolution, rows, source="",
         Step 2's rest band and the encoder resolution, rad.
     rows : list
         Step 2's ramps ``(t_start, sign, Fs or None, t_detect)``.
+    timing : bool
+        Also each ramp's timing resolution: the measured crossing is known to a
+        sample (uniform over it: sd ``1/sqrt(12)`` sample), carried to Fs through the
+        crossing time's slope in Fs. Fs's standard error is then at least the median
+        ramp's (identical ramps share that error: their spread does not show it).
     """
     from scipy.optimize import brentq
 
@@ -420,7 +425,7 @@ def step2_matched(t, u_held, x_m, km, plant, band, resolution, rows, source="",
     # the measured crossing lies in the sample before detection: compare at half a count
     level = band - 0.5 * resolution if resolution > 0 else band
     per_dir = {1.0: [], -1.0: []}
-    out_rows = []
+    out_rows, timing_sd = [], []
     for t0, sign, fs_peak, t_detect in rows:
         if fs_peak is None:
             out_rows.append((t0, sign, None, t_detect))
@@ -455,6 +460,11 @@ def step2_matched(t, u_held, x_m, km, plant, band, resolution, rows, source="",
         except (ValueError, FloatingPointError):
             out_rows.append((t0, sign, None, t_detect))
             continue
+        if timing:  # sd(Fs) = fs sd(t) / |d lag / d ln Fs|, sd(t) = 1/sqrt(12) sample
+            h = 0.01
+            slope = (lag(math.log(fs) + h) - lag(math.log(fs) - h)) / (2 * h)
+            if slope > 0:
+                timing_sd.append(fs / (math.sqrt(12.0) * slope))
         per_dir[sign].append(fs)
         out_rows.append((t0, sign, fs, t_detect))
     broke = [r[2] for r in out_rows if r[2] is not None]
@@ -462,14 +472,21 @@ def step2_matched(t, u_held, x_m, km, plant, band, resolution, rows, source="",
         raise ValueError("no ramp's breakaway could be matched by simulation")
     src = (f"step 2: {source}, {len(broke)} ramps, breakaway moment matched by simulating the "
            "identified plant")
-    return _fs_estimates(np.array(broke), per_dir, src, out_rows, band)
+    floor = float(np.median(timing_sd)) if timing_sd else 0.0
+    if floor:
+        src += (f"; standard error at least the breakaway's timing resolution ({floor:.2g} N m: "
+                "a sample, 1/sqrt(12) sd, through the crossing time's slope in Fs)")
+    return _fs_estimates(np.array(broke), per_dir, src, out_rows, band, floor)
 
 
-def _fs_estimates(all_fs, per_dir, src, rows, band):
-    """Fs (median of the ramps, SE of the mean), per direction where they differ."""
+def _fs_estimates(all_fs, per_dir, src, rows, band, floor=0.0):
+    """Fs (median of the ramps, SE of the mean, at least ``floor``), per direction where
+    they differ."""
     def combine(values):
         values = np.asarray(values)
         se = float(np.std(values, ddof=1) / math.sqrt(len(values))) if len(values) > 1 else None
+        if floor:
+            se = max(se or 0.0, floor)
         return float(np.median(values)), se
 
     est = {}
