@@ -123,6 +123,7 @@ class RunMetrics:
     rms_error: float = 0.0
     high_velocity_rms: float = 0.0
     per_period: list = field(default_factory=list)
+    merged: int = 0  # reversals left out: their window overlapped the one before
 
     def to_dict(self):
         """Plain-data form (JSON)."""
@@ -155,14 +156,17 @@ def find_reversals(t, v_ref):
     return out
 
 
-def merge_reversals(revs, window):
-    """Merge reversals closer together than ``window`` (keep the first of each cluster)."""
-    out = []
-    for tr, d in revs:
-        if out and tr - out[-1][0] < window:
-            continue
-        out.append((tr, d))
-    return out
+def _window_end(tr, corners, options):
+    """``(post, corner inside, cut)``: how far after ``tr`` its window reaches (the window
+    rule of the module's text)."""
+    post, inside, cut = options.post, False, False
+    after = corners[(corners > tr) & (corners < tr + post)]
+    if len(after):
+        if options.corner == "clip" and after[0] - tr >= MIN_POST:
+            post, cut = float(after[0] - tr), True
+        else:
+            inside = True
+    return post, inside, cut
 
 
 def find_corners(t, a_ref):
@@ -182,11 +186,25 @@ def find_corners(t, a_ref):
 
 
 def reversal_metrics(t, v_ref, v_m, options=MetricOptions(), v_true=None, a_ref=None):
-    """Per-reversal metrics of one run.
+    """Per-reversal metrics of one run (:func:`reversal_windows` without the merge count)."""
+    return reversal_windows(t, v_ref, v_m, options, v_true, a_ref)[0]
+
+
+def reversal_windows(t, v_ref, v_m, options=MetricOptions(), v_true=None, a_ref=None):
+    """Per-reversal metrics of one run, and how many reversals were merged.
 
     Reversals whose window is not fully inside the run are left out. With
     ``a_ref`` the window rule applies (module docstring); with ``v_true`` the
-    bumps on the true velocity are added.
+    bumps on the true velocity are added. Reversals closer together than the window
+    are merged (spec): a reversal whose window ``[t_r - pre, t_r + post]`` (``post``
+    as the window rule cuts it) begins before the last kept one's ends is left out,
+    the first of each cluster kept. Decision: the windows as cut, not ``pre + post``:
+    on a turnaround with reversals 0.58 s apart, windows cut at the plateau to 0.37 s
+    overlapped nothing, yet every other reversal (one whole direction) was dropped.
+
+    Returns
+    -------
+    (list of Reversal, int)
     """
     t = np.asarray(t, float)
     v_ref = np.asarray(v_ref, float)
@@ -195,22 +213,20 @@ def reversal_metrics(t, v_ref, v_m, options=MetricOptions(), v_true=None, a_ref=
     e = v_ref - v_m
     e_true = None if v_true is None else v_ref - np.asarray(v_true, float)
     corners = np.zeros(0) if a_ref is None else find_corners(t, a_ref)
-    revs = merge_reversals(find_reversals(t, v_ref), options.pre + options.post)
-    out = []
+    out, merged, last_end = [], 0, -math.inf
     thr = options.stuck_threshold
     t0, t_end = t[0], t[-1]
-    for tr, d in revs:
+    for tr, d in find_reversals(t, v_ref):
+        post, inside, cut = _window_end(tr, corners, options)
+        if tr - options.pre < last_end:  # its window overlaps the last kept one's
+            merged += 1
+            continue
         if tr - options.pre < t0 or tr + options.post > t_end:
             continue
-        post, inside, cut = options.post, False, False
-        after = corners[(corners > tr) & (corners < tr + post)]
+        last_end = tr + post
+        if cut:
+            post -= 0.5 * dt  # the last sample before the corner
         before = corners[(corners > tr - options.pre) & (corners <= tr)]
-        if len(after):
-            if options.corner == "clip" and after[0] - tr >= MIN_POST:
-                post = float(after[0] - tr) - 0.5 * dt  # the last sample before the corner
-                cut = True
-            else:
-                inside = True
         inside = inside or bool(len(before))
         i0 = int(np.ceil((tr - options.pre - t0) / dt - 1e-9))
         i1 = int(np.floor((tr + post - t0) / dt + 1e-9)) + 1
@@ -232,7 +248,7 @@ def reversal_metrics(t, v_ref, v_m, options=MetricOptions(), v_true=None, a_ref=
             kt = int(np.argmax(np.abs(et)))
             r.bump_true, r.bump_signed_true = float(abs(et[kt])), float(et[kt] * sign)
         out.append(r)
-    return out
+    return out, merged
 
 
 def median_distribution(values):
@@ -444,7 +460,7 @@ def run_metrics(t, v_ref, v_m, options=MetricOptions(), period=None, v_true=None
     t = np.asarray(t, float)
     v_ref = np.asarray(v_ref, float)
     v_m = np.asarray(v_m, float)
-    revs = reversal_metrics(t, v_ref, v_m, options, v_true, a_ref)
+    revs, merged = reversal_windows(t, v_ref, v_m, options, v_true, a_ref)
     if revs:
         length = t[-1] - t[0] if duration is None else float(duration)
         t_warm = t[0] + options.warmup * length
@@ -463,6 +479,7 @@ def run_metrics(t, v_ref, v_m, options=MetricOptions(), period=None, v_true=None
                       for d in ("+", "-")},
         rms_error=float(np.sqrt(np.mean(e * e))) if len(e) else 0.0,
         high_velocity_rms=float(np.sqrt(np.mean(e[high] ** 2))) if np.any(high) else 0.0,
+        merged=merged,
     )
     if revs:
         if period is None and len(revs) >= 3:

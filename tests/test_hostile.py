@@ -1527,13 +1527,16 @@ def test_ctrl_c_at_any_moment_of_the_start_ends_cleanly(work, delay):
     first work: exit 1, one line on stderr, no traceback, nothing under the output's name.
     (Before about 0.1 s the interpreter itself is starting and importing the package's
     ``__init__`` (40 ms measured): a signal there has Python's own default.)"""
-    p = subprocess.Popen([sys.executable, "-m", "fcls_cli", "simulate", "--duration", "30",
+    p = subprocess.Popen([sys.executable, "-m", "fcls_cli", "simulate", "--duration", "300",
                           "-o", "s.h5"], cwd=work, env=fcls_env(), stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE)
     time.sleep(delay)
     p.send_signal(signal.SIGINT)
     out, err = p.communicate(timeout=300)
     err = err.decode("utf-8", "replace")
-    assert p.returncode == 1, (p.returncode, err)
-    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert "Traceback" not in err, err
+    if p.returncode == 0:  # a fast machine finished first: the whole log, nothing said
+        assert err == "" and read_log(work / "s.h5").n == 300_000
+        return
+    assert p.returncode == 1 and err.strip() == "Aborted!", (p.returncode, err)
     assert not list(work.glob("*s.h5*"))

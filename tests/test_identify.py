@@ -110,6 +110,9 @@ def test_coarse_encoder_sigma0_not_identifiable(tmp_path):
     r = identify([exp, path])
     assert "sigma0" in r.not_identified and "encoder counts" in r.not_identified["sigma0"]
     assert "sigma0" not in r.plant() and "sigma1" in r.not_identified
+    # the bound the data do give, for --assume (a replay needs a value): below the truth
+    bound = float(re.search(r"sigma0 >= ([0-9.e+-]+) N m/rad", r.not_identified["sigma0"])[1])
+    assert 0.2 * TRUE["sigma0"] < bound <= TRUE["sigma0"], bound
     out = tmp_path / "p.toml"
     res = CliRunner().invoke(main, ["identify", str(exp), str(path), "-o", str(out)])
     assert res.exit_code == 0 and "not identified" in res.output

@@ -140,11 +140,18 @@ def test_fit_warnings_name_the_logs_the_plant_does_not_explain():
     assert "c.h5" in out[1] and "nrmse_x diverged" in out[1] and "nrmse_v" not in out[1]
     assert "g.h5" in out[2] and "nrmse_v 1.5" in out[2] and "nrmse_x" not in out[2]
     assert "h.h5" in out[3] and "nrmse_v 1.5" in out[3]
-    many = {f"r{i}.h5": {"nrmse_v": 9.0, "nrmse_x": 2.0 + i, "experiment": "torque_ramps",
+    many = {f"r{i}.h5": {"nrmse_v": 9.0, "nrmse_x": 2.0 + i, "experiment": "presliding",
                          "stand_ins": "not identified, stood in: Fs = Fc"} for i in range(12)}
     (line,) = fit_warnings(many)  # twelve runs of one experiment: one line
-    assert line.startswith("[fit] 12 torque_ramps logs (r0.h5, ...)") and "2 to 13" in line
+    assert line.startswith("[fit] 12 presliding logs (r0.h5, ...)") and "2 to 13" in line
     assert "not [plant] as written" in line and "Fs = Fc" in line
+    # ramps: the position after a breakaway is that sensitive (the true plant with its
+    # friction 1.5 % off: NRMSE up to 8.2, held-out trial 18): warned from 50 only
+    ramps = {f"r{i}.h5": {"nrmse_v": 9.0, "nrmse_x": v, "experiment": "torque_ramps"}
+             for i, v in enumerate((1.5, 8.2, 26.0, 49.9))}
+    assert fit_warnings(ramps) == []
+    (line,) = fit_warnings({"r.h5": {"nrmse_x": 57.0, "experiment": "torque_ramps"}})
+    assert "above 50 on ramps" in line
 
 
 @pytest.mark.parametrize("plant, needle", [
@@ -497,3 +504,22 @@ def test_a_presliding_run_that_never_moved_with_sensors_unstated(tmp_path):
     why = doc["not_identified"]["sigma0"]
     assert "did not move" in why and "sigma0 >=" in why and "first of 2 runs" in why, why
     assert abs(_err(doc, "J", F.SERVO.truth.J)) < 0.05
+
+
+def test_a_delay_the_motion_cannot_tell_is_said_and_taken_from_the_other_logs():
+    """On a log that hardly moves every tacho lag fits alike: its delay is "undetermined",
+    not a finding of 0 (held-out trial 18: ramps "delay 0 (inferred)", gross sliding 1);
+    a log with motion determines it."""
+    from fcls_cli.identify import sensors
+
+    rng = np.random.default_rng(5)
+    t = np.arange(0.0, 4.0, 1e-3)
+    v = 3.0 * np.sin(2 * np.pi * 0.7 * t)
+    ve = v + 0.01 * rng.standard_normal(len(t))
+    vm = np.r_[np.zeros(2), v[:-2]] + 0.01 * rng.standard_normal(len(t))  # 2 samples late
+    d = sensors.infer_delay(vm, ve)
+    assert d == 2 and sensors.delay_determined(vm, ve, d)
+    still = 0.03 * rng.standard_normal(len(t))  # a stick at rest: the tacho is its noise
+    still_enc = np.zeros(len(t))
+    d0 = sensors.infer_delay(still, still_enc)
+    assert d0 == 0 and not sensors.delay_determined(still, still_enc, d0)

@@ -6,9 +6,9 @@ import pytest
 from fcls_cli.metrics import (
     MetricOptions,
     find_reversals,
-    merge_reversals,
     reduction_factor,
     reversal_metrics,
+    reversal_windows,
     run_metrics,
 )
 
@@ -44,8 +44,12 @@ def test_runs_of_exact_zeros_and_merging():
     v = np.where(t < 0.4, -1.0, np.where(t < 0.5, 0.0, 1.0))
     revs = find_reversals(t, v)
     assert len(revs) == 1 and revs[0][0] == pytest.approx(0.4495, abs=1e-9)
-    assert merge_reversals([(1.0, "+"), (1.2, "-"), (2.0, "+")], 0.6) == [(1.0, "+"),
-                                                                           (2.0, "+")]
+    # reversals at 1.0 and 1.2 s: their 0.6-s windows overlap, the first is kept
+    t = np.arange(0, 3, DT)
+    v = np.where(t < 1.0, -1.0, np.where(t < 1.2, 1.0, np.where(t < 2.0, -1.0, 1.0)))
+    revs, merged = reversal_windows(t, v, v)
+    assert [(round(r.t, 3), r.direction) for r in revs] == [(1.0, "+"), (2.0, "+")]
+    assert merged == 1
 
 
 def test_known_stuck_interval():

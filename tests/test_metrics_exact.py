@@ -22,9 +22,9 @@ from fcls_cli.metrics import (
     find_reversals,
     median_bump,
     median_distribution,
-    merge_reversals,
     reduction_factor,
     reversal_metrics,
+    reversal_windows,
     run_metrics,
     signals_median_bump,
     summarise,
@@ -162,12 +162,34 @@ def test_find_reversals_exact():
     assert find_reversals([10.0, 12.0], [3.0, -1.0]) == [(11.5, "-")]
 
 
-def test_merge_reversals_boundary():
-    revs = [(1.0, "+"), (1.5, "-"), (1.6, "+"), (2.1, "-")]
-    # 1.5 - 1.0 = 0.5 is not closer than 0.5: kept; 1.6 is 0.1 from 1.5: merged
-    assert merge_reversals(revs, 0.5) == [(1.0, "+"), (1.5, "-"), (2.1, "-")]
-    assert merge_reversals(revs, 0.55) == [(1.0, "+"), (1.6, "+")]
-    assert merge_reversals([], 1.0) == []
+def _square(t, times):
+    """A reference whose sign flips at ``times`` (from -1), and its acceleration: a jump
+    of a_ref (a corner) ``0.25`` s after each flip."""
+    v = -np.ones_like(t)
+    a = np.zeros_like(t)
+    for k, tr in enumerate(times):
+        v[t >= tr] = 1.0 if k % 2 == 0 else -1.0
+        a[(t >= tr + 0.25) & (t < tr + 0.25 + 1e-3)] = 1.0
+    return v, a
+
+
+def test_merge_by_the_windows_as_cut():
+    """Reversals merge only where their windows, as the corner rule cuts them, overlap
+    (the first of each cluster kept): with no corner the window is pre + post = 0.6 s;
+    with a corner 0.25 s after each reversal it is 0.1 + 0.25 s."""
+    t = np.round(np.arange(0.0, 4.0, 1e-3), 9)
+    v, a = _square(t, [1.0, 1.45, 1.65, 2.5])
+    # no corners: 1.45's window starts at 1.35, before 1.0's ends (1.5): merged; 1.65
+    # (compared with the last kept, 1.0) starts at 1.55: kept, ends 2.15; 2.5 kept
+    revs, merged = reversal_windows(t, v, v)
+    assert [r.t for r in revs] == pytest.approx([1.0, 1.65, 2.5], abs=2e-3)
+    assert merged == 1
+    # cut at the corners: 1.0's window ends at 1.25, so 1.45 is kept (its end 1.70);
+    # 1.65 starts at 1.55, inside it: merged
+    revs, merged = reversal_windows(t, v, v, a_ref=a)
+    assert [r.t for r in revs] == pytest.approx([1.0, 1.45, 2.5], abs=2e-3)
+    assert merged == 1 and all(r.cut for r in revs)
+    assert reversal_windows(t, np.ones_like(t), np.ones_like(t)) == ([], 0)
 
 
 def test_find_corners_exact():

@@ -198,3 +198,33 @@ def test_vs_where_the_experiments_friction_levels_differ(tmp_path):
     assert abs(pl["vs"] / t.vs - 1) < 0.08, pl["vs"]  # measured -0.5 %
     for key in ("Fs_pos", "Fs_neg"):  # the ramps' level; measured +0.2 %, +0.1 %
         assert abs(pl[key] / (1.02 * getattr(t, key)) - 1) < 0.02, (key, pl[key])
+
+
+@pytest.mark.slow
+def test_vs_uncertainty_carries_the_unknown_bristle_damping(tmp_path):
+    """RIG_LIKE with light bristle damping (zeta 0.6; the damping rule assumes 1): the
+    slips are re-simulated with the rule's sigma1, and their minimum is biased (held-out
+    trial 18, zeta 0.4: vs -25 % at a 2 % standard error; -4 % with the true sigma1).
+    vs's standard error now carries the minimum's move under sigma1 x/÷ 2 and covers
+    the error.
+
+    Measured: vs -13.2 %, standard error 27 % (sigma1 x/÷ 2 moves the minimum to 0.0171 /
+    0.0106 rad/s). At zeta 0.4 this set's slips put the minimum at the range's edge: vs
+    is reported as not identified.
+    """
+    import dataclasses
+
+    t0 = F.RIG_LIKE.truth
+    t = dataclasses.replace(t0, sigma1=F.critical_sigma1(t0.J, t0.sigma0, t0.sigma2, zeta=0.6))
+    recs = F.rig_set(tmp_path / "csv", t, F.RIG_LIKE.sensors, runs_per_experiment=2, seed=43,
+                     raw=F.RIG_LIKE.raw, **F.RIG_LIKE.overrides)
+    out = tmp_path / "p.toml"
+    r = CliRunner().invoke(main, ["identify", *_imported(tmp_path, recs), "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    doc = tomllib.loads(out.read_text())
+    vs, se = doc["plant"].get("vs"), doc["uncertainty"].get("vs")
+    assert vs is not None, doc["not_identified"].get("vs")
+    assert "with sigma1 (the damping rule's, not identified) x/÷ 2 the minimum moves to" \
+        in doc["source"]["vs"]
+    assert abs(vs / t.vs - 1) <= 2.0 * se / t.vs, (vs, se)  # measured 0.49 se
+    assert se / vs < 0.5, se  # measured 0.32 of the value

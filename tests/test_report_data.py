@@ -9,6 +9,7 @@ for ``make mutation`` to run them once per mutant of ``report/data.py``.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import zlib
@@ -602,20 +603,21 @@ def hash_colour(label):
 
 
 def test_labels_whose_colours_collide_are_drawn_apart():
-    # g3 and g10 hash to one colour (a reviewer saw them alike): the first keeps it
-    assert hash_colour("g3") == hash_colour("g10")
-    es = [entry(x) for x in ("none", "g3", "g10", "coulomb", "g3")]
+    # g3 and g33 hash to one colour (a reviewer saw g3 and g10 alike under the earlier
+    # palette): the first keeps it
+    assert hash_colour("g3") == hash_colour("g33")
+    es = [entry(x) for x in ("none", "g3", "g33", "coulomb", "g3")]
     data._assign_colors(es)
     c = [e.color for e in es]
     assert c[0] == data.COMPENSATOR_COLORS["none"] and c[3] == data.COMPENSATOR_COLORS["coulomb"]
     assert c[1] == hash_colour("g3")
     n = len(data.VARIANT_COLORS)
-    start = zlib.crc32(b"g10") % n
+    start = zlib.crc32(b"g33") % n
     assert c[2] == data.VARIANT_COLORS[(start + 1) % n] != c[1]  # the next free one
     assert c[4] not in c[:4] and es[4].linestyle == data.DUPLICATE_STYLES[0]  # a repeat
-    alone = [entry("g10")]
+    alone = [entry("g33")]
     data._assign_colors(alone)
-    assert alone[0].color == hash_colour("g10")  # without g3: its own colour
+    assert alone[0].color == hash_colour("g33")  # without g3: its own colour
 
 
 def corner_log(path, before, compensator="none"):
@@ -686,3 +688,75 @@ def test_an_interval_end_over_a_zero_median_is_shown_unbounded():
     assert fmt_ci((2.5095527, math.inf)) == "[2.51, ∞]"
     assert fmt_ci((1.0, 2.0)) == "[1, 2]"
     assert fmt_ci(None) == ""
+
+
+def test_merged_reversals_are_counted_and_said(tmp_path):
+    """Windows longer than the half-period (reversals 1 s apart, pre + post = 1.2 s)
+    overlap: every other reversal is merged into the one before (spec), which leaves
+    one direction only; the scenario says how many and which direction is left."""
+    path = make_log(tmp_path / "none.h5", BASE)
+    rep = data.build_report([path], options=MetricOptions(pre=0.1, post=1.1))
+    sc = rep.scenarios[0]
+    e = sc.entries[0]
+    kept = [r for r in e.metrics["reversals"]]
+    assert [round(r["t"]) for r in kept] == [1, 3, 5, 7, 9]  # 11: its window ends past 12 s
+    assert e.metrics["merged"] == 5
+    dirs = {r["direction"] for r in kept if not r["warmup"]}
+    (d,) = dirs
+    assert (f"reversals closer together than their windows were merged, the first of each "
+            f"cluster kept (none: 5 left out, so only its {d} reversals are evaluated): the "
+            "window is longer than the reference's half-period; shorten it (--pre, --post) "
+            "to evaluate every reversal") in sc.notes
+    # with the default window (0.6 s) nothing merges and nothing is said
+    sc0 = data.build_report([path]).scenarios[0]
+    assert sc0.entries[0].metrics["merged"] == 0
+    assert not any("merged" in n for n in sc0.notes)
+
+
+def test_few_reversals_and_no_healthy_run_are_said(tmp_path, logs):
+    """A run with fewer than 5 evaluated reversals has coarse intervals (said); a scenario
+    whose runs are all flagged names no best compensator (said)."""
+    short = make_log(tmp_path / "none.h5", BASE[:7], duration=7.0)
+    sc = data.build_report([short, make_log(tmp_path / "c.h5", 0.5 * BASE[:7],
+                                            compensator="coulomb", duration=7.0)]).scenarios[0]
+    n = int(sc.entries[0].stat("bump", "n"))
+    assert 0 < n < data.FEW_REVERSALS
+    assert any(note.startswith(f"fewer than {data.FEW_REVERSALS} evaluated reversals "
+                               f"(none: {n}; coulomb: {n})") for note in sc.notes), sc.notes
+    _, p = logs
+    full = data.build_report([p["none"], p["coulomb"]]).scenarios[0]
+    assert not any("fewer than" in note for note in full.notes)
+    assert not any("no compensator is called best" in note for note in full.notes)
+    flagged = data.build_report([make_log(tmp_path / f"{c}.h5", BASE, u_scale=100.0,
+                                          compensator=c) for c in ("none", "fixed")])
+    sc = flagged.scenarios[0]
+    assert all(e.flagged for e in sc.entries) and sc.ranking == []
+    assert ("every run is flagged or has no evaluated reversal: no compensator is called "
+            "best") in sc.notes
+
+
+def _lab(hex_colour):
+    """CIE Lab (D65) of ``#rrggbb`` (sRGB), computed here from the standard's formulas."""
+    rgb = np.array([int(hex_colour[i:i + 2], 16) for i in (1, 3, 5)]) / 255.0
+    lin = np.where(rgb > 0.04045, ((rgb + 0.055) / 1.055) ** 2.4, rgb / 12.92)
+    m = np.array([[0.4124, 0.3576, 0.1805], [0.2126, 0.7152, 0.0722],
+                  [0.0193, 0.1192, 0.9505]])
+    xyz = m @ lin / np.array([0.95047, 1.0, 1.08883])
+    f = np.where(xyz > 0.008856, np.cbrt(xyz), 7.787 * xyz + 16.0 / 116.0)
+    return np.array([116.0 * f[1] - 16.0, 500.0 * (f[0] - f[1]), 200.0 * (f[1] - f[2])])
+
+
+def test_variant_colours_are_far_from_the_compensators():
+    """A variant's colour is never mistaken for a compensator's (Delta E >= 30) nor for
+    another variant's (>= 18), and is dark enough for a line on white (L <= 80): a
+    reviewer could not tell #3182bd (a variant's) from coulomb's #1f77b4 (Delta E 4.6)."""
+    own = [_lab(c) for c in data.COMPENSATOR_COLORS.values()]
+    var = [_lab(c) for c in data.VARIANT_COLORS]
+    assert len(set(data.VARIANT_COLORS)) == len(data.VARIANT_COLORS) >= 12
+    for c, lab in zip(data.VARIANT_COLORS, var, strict=True):
+        assert min(np.linalg.norm(lab - o) for o in own) >= 30.0, c
+        assert lab[0] <= 80.0, c
+    for i, j in itertools.combinations(range(len(var)), 2):
+        assert np.linalg.norm(var[i] - var[j]) >= 18.0, (data.VARIANT_COLORS[i],
+                                                          data.VARIANT_COLORS[j])
+    assert _lab("#ffffff")[0] == pytest.approx(100.0, abs=0.01)  # the formulas' white

@@ -165,6 +165,21 @@ def infer_delay(v_m, v_enc, max_delay=MAX_DELAY):
     return best if errs[best] < DELAY_GAIN * errs[0] else 0
 
 
+def delay_determined(v_m, v_enc, delay, max_delay=MAX_DELAY):
+    """Whether the log tells its tacho's ``delay`` (from :func:`infer_delay`) from the
+    other lags: every other lag fits worse by more than ``DELAY_GAIN``. On a log that
+    hardly moves (torque ramps, presliding) every lag fits alike: a held-out rig's ramp
+    logs showed "delay 0", its gross-sliding logs, rightly, 1."""
+    v, ve = np.asarray(v_m, float), np.asarray(v_enc, float)
+    n = len(v)
+    if n < 10 * (max_delay + 1):
+        return False
+    m = n - max_delay
+    errs = [float(np.mean((v[d:d + m] - ve[:m]) ** 2)) for d in range(max_delay + 1)]
+    others = [e for d, e in enumerate(errs) if d != delay]
+    return bool(others) and errs[delay] < DELAY_GAIN * min(others)
+
+
 def infer_noise(v_m, v_enc, delay, resolution=0.0, dt=1e-3):
     """Robust std of the tacho about the encoder velocity, after the delay.
 
@@ -247,7 +262,8 @@ def describe(log):
     else:
         v_enc = encoder_velocity(s["x_m"], dt)
         out.delay = infer_delay(s["v_m"], v_enc)
-        out.sources["velocity_delay"] = "inferred"
+        out.sources["velocity_delay"] = ("inferred" if delay_determined(s["v_m"], v_enc, out.delay)
+                                         else "undetermined: every lag fits this log alike")
     if stated("tacho_noise"):
         take("tacho_noise", "tacho_noise")
     else:

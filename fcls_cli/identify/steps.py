@@ -623,7 +623,11 @@ def step4(t, u, x_m, a, km, J, resolution, Fs=None, min_counts=5, rng=None, sour
         rough = float(np.ptp(F)) / max(span, resolution)  # good to a count: for bands only
         reason = (f"presliding displacement spans {counts:.1f} encoder counts "
                   f"({span:.3g} rad at {resolution:.3g} rad/count), fewer than {min_counts}: "
-                  "the encoder cannot resolve it")
+                  "the encoder cannot resolve it; the torque's range over that "
+                  f"displacement bounds it: sigma0 >= {float(np.ptp(F)) / (span + resolution):.3g}"
+                  " N m/rad (the displacement a count more), "
+                  + (f"roughly {rough:.3g} (as measured), " if counts >= 2 else "")
+                  + "a value for --assume sigma0= to replay with")
         return StepResult(4, "sigma0 from presliding", "ran", estimates={
             "sigma0": Estimate("sigma0", None, None, "N m/rad", f"step 4: {source}",
                                identified=False, reason=reason)},

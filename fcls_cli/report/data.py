@@ -49,10 +49,13 @@ COMPENSATOR_COLORS = {
     "none": "#222222", "fixed": "#8c564b", "coulomb": "#1f77b4", "lugre1": "#2ca02c",
     "lugre4": "#d62728", "lugre4_robust": "#9467bd", "lfffc": "#ff7f0e", "lfffc2": "#e377c2",
 }
-VARIANT_COLORS = ("#17becf", "#bcbd22", "#7f7f7f", "#aec7e8", "#ffbb78", "#98df8a",
-                  "#ff9896", "#c5b0d5", "#c49c94", "#dbdb8d", "#9edae5",
-                  "#393b79", "#637939", "#8c6d31", "#7b4173", "#3182bd")  # none near a
-# compensator's own colour (#843c39 and #f7b6d2 were too close to fixed's and lfffc2's)
+VARIANT_COLORS = ("#17becf", "#bcbd22", "#aec7e8", "#ff9896", "#637939", "#b5cf6b",
+                  "#bd9e39", "#fdae6b", "#969696", "#1b9e77", "#e7298a", "#e6ab02",
+                  "#fc8d62")
+# Decision: each at least 30 (CIE76 Delta E, Lab) from every compensator's own colour and
+# 18 from each other, lightness at most 80 (a line on white); the earlier palette had
+# #3182bd 4.6 from coulomb's and #8c6d31 27 from fixed's (a reviewer could not tell them
+# apart). tests/test_report_data.py::test_variant_colours_are_far_from_the_compensators
 DUPLICATE_STYLES = ("--", "-.", (0, (1, 1)), (0, (5, 1, 1, 1, 1, 1)))
 PLANT_KEYS = ("J", "Km", "Fc", "Fs", "vs", "sigma0", "sigma1", "sigma2", "Fc_pos", "Fc_neg",
               "Fs_pos", "Fs_neg", "vs_pos", "vs_neg", "sigma2_pos", "sigma2_neg", "model")
@@ -677,6 +680,16 @@ def build_report(paths, baseline="none", options=None, title="", command="",
                 e.factor_marks = (["flagged"] if e.flagged else []) + (
                     ["baseline flagged"] if base.flagged and e is not base else [])
         sc.ranking = rank(sc.healthy, options)
+        if len(entries) > 1 and not sc.ranking and not any(
+                e.stat("bump") is not None for e in sc.healthy):
+            sc.notes.append("every run is flagged or has no evaluated reversal: no "
+                            "compensator is called best")
+        few = [f"{e.label}: {n}" for e in entries
+               for n in [int(e.stat("bump", "n") or 0)] if 0 < n < FEW_REVERSALS]
+        if few:
+            sc.notes.append(f"fewer than {FEW_REVERSALS} evaluated reversals ({'; '.join(few)}): "
+                            "their intervals rest on so few values that they are coarse "
+                            "(each end is one of the few bumps); run longer to narrow them")
         sc.window = windows_used([r for e in entries for r in e.metrics["reversals"]
                                   if not r["warmup"]], options)
         sc.has_true = any(e.stat("bump_true") is not None for e in entries)
@@ -688,6 +701,20 @@ def build_report(paths, baseline="none", options=None, title="", command="",
                 "a corner of the reference (a jump of a_ref) falls inside the window of "
                 f"evaluated reversals ({'; '.join(corners)}): their bump may be the "
                 "corner transient's")
+        merged = [(e, e.metrics.get("merged", 0)) for e in entries
+                  if e.metrics.get("merged", 0)]
+        if merged:
+            parts = []
+            for e, n in merged:
+                dirs = {r["direction"] for r in e.metrics["reversals"] if not r["warmup"]}
+                one = (f", so only its {next(iter(dirs))} reversals are evaluated"
+                       if len(dirs) == 1 else "")
+                parts.append(f"{e.label}: {n} left out{one}")
+            sc.notes.append(
+                "reversals closer together than their windows were merged, the first of "
+                f"each cluster kept ({'; '.join(parts)}): the window is longer than the "
+                "reference's half-period; shorten it (--pre, --post) to evaluate every "
+                "reversal")
         if any(e.stat("bump") is None for e in entries):
             sc.notes.append("some runs have no complete reversal window: their metrics are "
                             "blank")
@@ -724,6 +751,9 @@ def better(a, b, options):
     va, vb = evaluated_values(a.metrics), evaluated_values(b.metrics)
     ci = bootstrap_ratio_ci(vb, va, options.level, options.resamples, options.seed)
     return ci is not None and ci[0] > 1.0 + options.margin
+
+
+FEW_REVERSALS = 5  # evaluated reversals below which a run's intervals are said to be coarse
 
 
 def rank(entries, options):
