@@ -323,11 +323,13 @@ def test_km_missing_and_experiment_count_are_usage_errors(tmp_path):
 def test_rig_like_stated_sensors(tmp_path):
     """Rig-like sensors stated in the mapping; 3 runs of each experiment, one log each.
 
-    Measured (seed 0, 228b11f; ``python -m tests.foreign_accuracy RIG_LIKE``): J +0.1 %,
-    Fc_pos +2.1 %, Fc_neg +2.1 %, sigma2 +0.1 %, sigma0 +0.9 %, vs -0.4 % (open-loop
+    Measured (seed 0, session 10; ``python -m tests.foreign_accuracy RIG_LIKE``): J +0.1 %,
+    Fc_pos +2.1 %, Fc_neg +2.1 %, sigma2 +0.1 %, sigma0 +0.9 %, vs +6.4 %, se 30 % with
+    sigma1's spread (-0.4 % on 228b11f, before the joint search was skipped near scale 1; open-loop
     slips with the logged torque, each started on time by its run's friction level,
     timed, the runs' Stribeck rise fitted with vs), Fs_pos +0.5 %, Fs_neg +0.4 % (matched
-    to each ramp run's first breakaway moment at that vs, the median over the runs).
+    to each ramp run's first breakaway moment at that vs, the median over the runs; now
+    +0.2 % / +0.2 %).
     The issue's bounds: J, Fc, sigma2, Fs per direction 5 %, vs 25 %, sigma0 20 %.
     """
     t = F.RIG_LIKE.truth
@@ -335,7 +337,7 @@ def test_rig_like_stated_sensors(tmp_path):
     doc, out = _identify(tmp_path, logs)
     for key, tol in (("J", 0.02), ("Fc_pos", 0.05), ("Fc_neg", 0.05), ("sigma2", 0.02),
                      ("sigma0", 0.2), ("Fs_pos", 0.05), ("Fs_neg", 0.05),
-                     ("vs", 0.08)):  # vs: measured -0.4 %, the issue's bound 25 %
+                     ("vs", 0.08)):  # vs: measured +6.4 %, the issue's bound 25 %
         assert abs(_err(doc, key, getattr(t, key))) < tol, (key, _err(doc, key, getattr(t, key)))
     assert "Fs" not in doc.get("caveats", {})  # matched, not the lower bound
     assert "open loop with the logged torque" in doc["source"]["vs"]
@@ -348,12 +350,13 @@ def test_rig_like_stated_sensors(tmp_path):
 
 @pytest.mark.slow
 def test_rig_like_unstated_sensors(tmp_path):
-    """No [sensors] in the mapping: inferred and printed. Measured (seed 0, 228b11f,
-    ``--unstated``): J +0.1 %, Fs_pos +0.2 %, Fs_neg +0.2 %, vs +5.7 %."""
+    """No [sensors] in the mapping: inferred and printed. Measured (seed 0, session 10,
+    ``--unstated``): J +0.1 %, Fs_pos +0.2 %, Fs_neg +0.2 %, vs +7.0 % (+5.7 % on
+    228b11f)."""
     t = F.RIG_LIKE.truth
     doc, out = _identify(tmp_path, _import_set(tmp_path, F.RIG_LIKE, stated=False))
     assert abs(_err(doc, "J", t.J)) < 0.10
-    for key, tol in (("Fs_pos", 0.05), ("Fs_neg", 0.05), ("vs", 0.12)):  # vs: +5.7 %
+    for key, tol in (("Fs_pos", 0.05), ("Fs_neg", 0.05), ("vs", 0.12)):  # vs: +7.0 %
         assert abs(_err(doc, key, getattr(t, key))) < tol, (key, _err(doc, key, getattr(t, key)))
     assert "(inferred)" in out
 
