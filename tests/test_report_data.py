@@ -760,3 +760,46 @@ def test_variant_colours_are_far_from_the_compensators():
         assert np.linalg.norm(var[i] - var[j]) >= 18.0, (data.VARIANT_COLORS[i],
                                                           data.VARIANT_COLORS[j])
     assert _lab("#ffffff")[0] == pytest.approx(100.0, abs=0.01)  # the formulas' white
+
+
+def test_each_flagged_run_has_its_own_signed_bump_axis(tmp_path, monkeypatch):
+    """The signed-bump chart: the healthy runs on one axis, each flagged run on its own
+    (two flagged runs had shared one, so the larger flattened the other)."""
+    from fcls_cli.report import figures
+
+    paths = [make_log(tmp_path / "none.h5", BASE),
+             make_log(tmp_path / "fixed.h5", 3.0 * BASE, compensator="fixed", u_scale=100.0),
+             make_log(tmp_path / "lugre4.h5", 30.0 * BASE, compensator="lugre4",
+                      u_scale=100.0)]
+    sc = data.build_report(paths).scenarios[0]
+    assert [e.flagged for e in sc.entries] == [False, True, True]
+    seen = {}
+    monkeypatch.setattr(figures, "_uri", lambda fig: seen.setdefault("fig", fig) and "uri")
+    figures.signed_bumps(sc)
+    axes = seen["fig"].axes
+    runs = [sorted({a.get_gid() for a in ax.lines if a.get_gid()}) for ax in axes]
+    assert [ax.get_gid() for ax in axes] == ["shared", "flagged", "flagged"]
+    assert runs == [["none"], ["fixed"], ["lugre4"]]
+    lims = [ax.get_xlim()[1] for ax in axes]
+    assert lims[1] < lims[2] / 5  # fixed on its own scale, not lugre4's
+
+
+def test_a_narrow_log_axis_becomes_linear():
+    """A diverged run's bump per period at 60.4 to 60.5 rad/s on a log axis showed no
+    tick label (held-out reviewer): a log axis whose data span less than a factor 3 is
+    drawn linear with plain numbers; a wide one stays logarithmic."""
+    import matplotlib.pyplot as plt
+
+    from fcls_cli.report import figures
+
+    fig, (narrow, wide) = plt.subplots(1, 2)
+    narrow.plot([1, 2, 3], [60.4, 60.45, 60.5])
+    wide.plot([1, 2, 3], [0.1, 1.0, 10.0])
+    for ax in (narrow, wide):
+        ax.set_yscale("log")
+        figures._linear_if_narrow(ax)
+    assert narrow.get_yscale() == "linear" and wide.get_yscale() == "log"
+    fig.canvas.draw()
+    labels = [t.get_text() for t in narrow.get_yticklabels() if t.get_text()]
+    assert labels and all("e" not in t and "10^" not in t for t in labels), labels
+    plt.close(fig)

@@ -334,21 +334,42 @@ def bump_per_period(sc):
                 ax.axis("off")
     for ax in [a for r in shared + own for a in r]:
         ax.grid(alpha=0.3)
+        _linear_if_narrow(ax)
     fig.tight_layout()
     return _uri(fig)
+
+
+LOG_MIN_SPAN = 3.0  # a log y axis needs its data to span at least this factor
+
+
+def _linear_if_narrow(ax):
+    """A log axis whose data span less than ``LOG_MIN_SPAN`` (a diverged run at 60.4 to
+    60.5 rad/s) has no labelled tick in view: such an axis is linear, plain numbers."""
+    if ax.get_yscale() != "log" or not ax.lines:
+        return
+    y = np.concatenate([np.asarray(ln.get_ydata(), float) for ln in ax.lines])
+    y = y[np.isfinite(y) & (y > 0)]
+    if len(y) and y.max() < LOG_MIN_SPAN * y.min():
+        from matplotlib.ticker import ScalarFormatter
+
+        ax.set_yscale("linear")
+        fmt = ScalarFormatter(useOffset=False)
+        fmt.set_scientific(False)
+        ax.yaxis.set_major_formatter(fmt)
 
 
 def signed_bumps(sc):
     """Signed bump of every evaluated reversal, per compensator and direction:
     above 0 the stick lags (sticks), below 0 it leads (overcompensation). Healthy runs
-    on one axis; flagged runs below, on their own."""
+    on one axis; each flagged run below on its own (one flagged run's scale must not
+    flatten another's: a held-out reviewer saw them share one axis)."""
     entries = [e for e in sc.entries
                if any(not r["warmup"] for r in e.metrics["reversals"])]
     if not entries:
         return None
     healthy, flagged = _split(entries)
     rows = [len(healthy), len(flagged)]
-    groups = [(g, kind) for g, kind in ((healthy, SHARED), (flagged, FLAGGED)) if g]
+    groups = ([(healthy, SHARED)] if healthy else []) + [([e], FLAGGED) for e in flagged]
     fig, axes = plt.subplots(len(groups), 1, figsize=(8, 0.5 * sum(rows) + 1.2 * len(groups)
                                                       + 0.6), squeeze=False,
                              height_ratios=[len(g) + 1.2 for g, _ in groups])
@@ -372,8 +393,8 @@ def signed_bumps(sc):
             ax.set_xlim(-lim, lim)
         ax.grid(alpha=0.3, axis="x")
         if kind == FLAGGED:
-            ax.set_title("flagged runs, on their own axis", fontsize=8, color="#c00",
-                         loc="left")
+            ax.set_title(f"flagged: {group[0].label}, on its own axis", fontsize=8,
+                         color="#c00", loc="left")
     axes[-1, 0].set_xlabel("signed bump (rad/s): > 0 sticking (lags), < 0 overcompensation "
                            "(leads); ^ reversals to +, v to −", fontsize=8)
     fig.tight_layout()
