@@ -484,6 +484,18 @@ def test_repeated_labels_named_by_the_compensator_keys_that_differ():
         x.config = {"compensator": {"name": "v", "on": g}}
     data._unique_labels(e2)
     assert [x.label for x in e2] == ["v (on = true)", "v (on = false)"]
+    # replays of one compensator trained for different lengths or under the drift: said
+    e3 = [data.RunEntry(label="lfffc", compensator="lfffc", family="learning",
+                        path=f"/x/tp{n}/lfffc.h5", sha256="", source="", title="",
+                        created_utc="", samples=0, duration=0, events=[],
+                        training={"train_periods": n, **({"drift": d} if d else {})},
+                        metrics={}, estimates=[], config={"compensator": {"name": "lfffc"}})
+          for n, d in ((150, None), (300, None), (300, {"kind": "ramp"}))]
+    data._unique_labels(e3)
+    assert [x.label for x in e3] == [
+        "lfffc (trained 150 periods, trained without drift)",
+        "lfffc (trained 300 periods, trained without drift)",
+        "lfffc (trained 300 periods, trained under the drift)"]
 
 
 def test_replay_provenance_lines():

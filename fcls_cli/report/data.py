@@ -839,6 +839,13 @@ def _choose_zoom(sc, baseline):
         e.plot.windows = {}
 
 
+def _training_key(training):
+    """A replay's training options as text, for telling repeated labels apart."""
+    t = training or {}
+    return {"periods": int(t.get("train_periods") or 0),
+            "drift": "trained under the drift" if t.get("drift") else "trained without drift"}
+
+
 def _unique_labels(entries):
     """Labels that appear more than once say which is which: the compensator keys
     that differ between them, else the part of the path that does."""
@@ -856,10 +863,20 @@ def _unique_labels(entries):
         common = 0
         while all(len(p) > common + 1 for p in parts) and len({p[common] for p in parts}) == 1:
             common += 1
+        # the training options of learning replays, where they differ (--train-periods,
+        # --train-drift): a reviewer saw "lfffc (A_tp300/lfffc.h5)" where 300 was the point
+        trains = [_training_key(e.training) for e in same]
+        t_differ = [k for k in ("periods", "drift") if len({t[k] for t in trains}) > 1]
+
+        keys_of = [tuple(f"{k}={comps[j].get(k)}" for k in differ)
+                   + tuple(trains[j][k] for k in t_differ) for j in range(len(same))]
         for i, e in enumerate(same):
             what = [f"{k} = {_value(comps[i].get(k))}" for k in differ]
-            if not what or len({tuple(f"{k}={comps[j].get(k)}" for k in differ)
-                                for j in range(len(same))}) < len(same):
+            if "periods" in t_differ:
+                what.append(f"trained {trains[i]['periods']} periods")
+            if "drift" in t_differ:
+                what.append(trains[i]["drift"])
+            if not what or len(set(keys_of)) < len(same):
                 what.append("/".join(parts[i][common:]))
             e.label = f"{label} ({', '.join(what)})"
     seen = {}
