@@ -195,6 +195,7 @@ def base_config(log, params_file=None, sets=(), require_pi=True):
         raise DataError(f"{where}: {exc}") from None
     cfg["run"]["sample_rate_hz"] = float(log.attrs["sample_rate_hz"])
     cfg["run"]["duration"] = log.n / cfg["run"]["sample_rate_hz"]
+    parent_ref = dict((log.config or {}).get("reference") or {})  # before it is replaced
     cfg["reference"] = {"name": "log", "file": str(log.path)}
     b = ConfigBuilder()
     b.cfg = cfg
@@ -203,6 +204,8 @@ def base_config(log, params_file=None, sets=(), require_pi=True):
         if section in SECTIONS:
             b.set(s)
     replay = {"parent": {"path": str(log.path), "source": log.attrs.get("source", "")}}
+    if parent_ref.get("name") not in (None, "log"):  # the generator the log was made with
+        replay["parent"]["reference"] = parent_ref
     if params_file is not None:
         replay["params"] = {"path": str(params_file), "sha256": logmod.sha256(params_file)}
     if rig:

@@ -669,3 +669,19 @@ def test_summary_line_names_the_first_flag_and_counts_the_rest():
                                    "lists them)")
     assert flag_text(flags, 1) == "; ".join(flags)
     assert flag_text(flags[:1], 0) == flags[0]
+
+
+def test_a_replay_scenario_names_the_generator_of_its_log(tmp_path):
+    """A report over replays of two different references said only "replayed from X.h5"
+    and "reference: other v_ref samples" (held-out reviewer): each scenario now names the
+    generator its log was made with."""
+    for name in ("turnaround", "triangle"):
+        write(make_config("run.duration=6", reference=name), tmp_path / f"{name}.h5")
+        r = CliRunner().invoke(main, ["compensate", str(tmp_path / f"{name}.h5"), "-o",
+                                      str(tmp_path / name), "--compensator", "coulomb"])
+        assert r.exit_code == 0, r.output
+    rep = build_report([tmp_path / "turnaround", tmp_path / "triangle"])
+    texts = [" ".join(str(v) for _, v in sc.description) for sc in rep.scenarios]
+    assert len(texts) == 2, texts
+    assert any("made with turnaround (" in t for t in texts), texts
+    assert any("made with triangle (" in t for t in texts), texts

@@ -330,6 +330,12 @@ def same_reference(a, b):
 def _describe(log):
     cfg = log.config or {}
     ref = cfg.get("reference", {})
+
+    def generator(r):
+        return r.get("name", "?") + " (" + ", ".join(
+            f"{k} = {v:g}" if isinstance(v, int | float) else f"{k} = {v}"
+            for k, v in r.items() if k != "name") + ")"
+
     if ref.get("name") == "log":
         parent = log.attrs.get("parent")
         ref_text = "replayed from a log"
@@ -338,10 +344,11 @@ def _describe(log):
                 ref_text = f"replayed from {json.loads(parent)['path']}"
             except (ValueError, KeyError, TypeError):
                 pass
+        made = ((cfg.get("replay") or {}).get("parent") or {}).get("reference")
+        if isinstance(made, dict) and made.get("name"):  # the log's own generator
+            ref_text += f", made with {generator(made)}"
     else:
-        ref_text = ref.get("name", "?") + " (" + ", ".join(
-            f"{k} = {v:g}" if isinstance(v, int | float) else f"{k} = {v}"
-            for k, v in ref.items() if k != "name") + ")"
+        ref_text = generator(ref)
     pl = cfg.get("plant", {})
     ctrl = cfg.get("controller", {})
     sens = cfg.get("sensors", {})
