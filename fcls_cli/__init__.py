@@ -2,6 +2,8 @@
 
 import hashlib
 import os
+import re
+import shutil
 import stat
 import sys
 import tempfile
@@ -11,6 +13,7 @@ __version__ = "0.1.0"
 
 
 CACHE_NOTE = None  # why the compile cache is not where it would be (shown with -v)
+CACHE_KEEP_DAYS = 30  # a digest's compile cache unused this long is removed (another source's)
 
 
 def _source_digest():
@@ -81,8 +84,45 @@ def choose_cache_dir(preferred):
     return chosen
 
 
-if "FCLS_NUMBA_CACHE_DIR" not in os.environ:
+def prune_stale_caches(current, days=CACHE_KEEP_DAYS, now=None):
+    """Remove the other sources' compile caches beside ``current`` unused for ``days``.
+
+    Each source digest (each install, each edit of a checkout) has its own
+    ``numba-<digest>`` directory, and nothing else would ever remove the old ones.
+    ``current`` is touched, so a cache in use stays; only directories named
+    ``numba-`` and 16 hexadecimal digits, not symbolic links, are candidates; a cache
+    is rebuilt on demand, so removing one costs a compile. Returns the removed paths.
+    """
+    import time
+
+    now = time.time() if now is None else now
+    current = Path(current)
+    try:
+        os.utime(current)
+        entries = list(os.scandir(current.parent))
+    except OSError:
+        return []
+    removed = []
+    for entry in entries:
+        if entry.path == str(current) or not re.fullmatch(r"numba-[0-9a-f]{16}", entry.name):
+            continue
+        try:
+            if not entry.is_dir(follow_symlinks=False):
+                continue
+            if now - entry.stat(follow_symlinks=False).st_mtime < days * 86400.0:
+                continue
+        except OSError:
+            continue
+        shutil.rmtree(entry.path, ignore_errors=True)
+        removed.append(entry.path)
+    return removed
+
+
+_DEFAULT_CACHE = "FCLS_NUMBA_CACHE_DIR" not in os.environ
+if _DEFAULT_CACHE:
     os.environ["FCLS_NUMBA_CACHE_DIR"] = _numba_cache_dir()
 os.environ["NUMBA_CACHE_DIR"] = choose_cache_dir(os.environ["FCLS_NUMBA_CACHE_DIR"])
+if _DEFAULT_CACHE and os.environ["NUMBA_CACHE_DIR"] == os.environ["FCLS_NUMBA_CACHE_DIR"]:
+    prune_stale_caches(os.environ["NUMBA_CACHE_DIR"])  # the default place only
 if "numba" in sys.modules:  # numba imported first: set its live configuration too
     sys.modules["numba"].config.CACHE_DIR = os.environ["NUMBA_CACHE_DIR"]

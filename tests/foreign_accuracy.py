@@ -6,6 +6,8 @@ Usage (from the repository root)::
     .venv/bin/python -m tests.foreign_accuracy RIG_LIKE --unstated # sensors inferred
     .venv/bin/python -m tests.foreign_accuracy SERVO --seed 0
     .venv/bin/python -m tests.foreign_accuracy DEV_A --seed 11   # also DEV_D 5, DEV_E 23
+    .venv/bin/python -m tests.foreign_accuracy DEV_A --seed 11 --zeta 0.4 \
+        --assume sigma1=0.0231                                    # the true bristle damping
 
 Prints each parameter's error against the set's truth, its standard error, what was
 not identified and the identify time. The README's foreign-log numbers come from here.
@@ -14,6 +16,7 @@ not identified and the identify time. The README's foreign-log numbers come from
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import tempfile
 import time
 import tomllib
@@ -25,9 +28,18 @@ from fcls_cli.cli import main as fcls
 from tests import foreign as F
 
 
-def run(rig_name, stated=True, seed=0, directory=None):
-    """Identify a whole foreign set; returns ``(doc, seconds, truth dict)``."""
+def run(rig_name, stated=True, seed=0, directory=None, zeta=None, assume=()):
+    """Identify a whole foreign set; returns ``(doc, seconds, truth dict)``.
+
+    ``zeta`` replaces the set's true sigma1 by the damping rule's at that zeta
+    (:func:`tests.foreign.critical_sigma1`); ``assume`` are ``KEY=VALUE`` strings
+    passed to ``identify --assume``.
+    """
     rig = getattr(F, rig_name)
+    if zeta is not None:
+        t = rig.truth
+        rig = rig._replace(truth=dataclasses.replace(
+            t, sigma1=F.critical_sigma1(t.J, t.sigma0, t.sigma2, zeta)))
     out = Path(directory or tempfile.mkdtemp(prefix="fcls-foreign-"))
     recs = F.rig_set_for(out / "csv", rig, seed=seed, stated=stated)
     logs = []
@@ -39,13 +51,16 @@ def run(rig_name, stated=True, seed=0, directory=None):
             raise SystemExit(f"import {csv}: {r.output}")
         logs.append(str(o))
     t0 = time.perf_counter()
-    r = CliRunner().invoke(fcls, ["identify", *logs, "-o", str(out / "p.toml"), "--force"])
+    opts = [a for kv in assume for a in ("--assume", kv)]
+    r = CliRunner().invoke(fcls, ["identify", *logs, "-o", str(out / "p.toml"), "--force",
+                                  *opts])
     elapsed = time.perf_counter() - t0
     if r.exit_code:
         raise SystemExit(f"identify: {r.output}")
     t = rig.truth
     truth = {"J": t.J, "Fc_pos": t.Fc_pos, "Fc_neg": t.Fc_neg, "sigma2": t.sigma2,
-             "sigma0": t.sigma0, "Fs_pos": t.Fs_pos, "Fs_neg": t.Fs_neg, "vs": t.vs}
+             "sigma0": t.sigma0, "sigma1": t.sigma1, "Fs_pos": t.Fs_pos, "Fs_neg": t.Fs_neg,
+             "vs": t.vs}
     return tomllib.loads((out / "p.toml").read_text()), elapsed, truth
 
 
@@ -54,8 +69,12 @@ def main(argv=None):
     ap.add_argument("rig", choices=["RIG_LIKE", "SERVO", "DEV_A", "DEV_D", "DEV_E"])
     ap.add_argument("--unstated", action="store_true", help="no [sensors] in the mappings")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--zeta", type=float, help="the true sigma1 at this damping ratio")
+    ap.add_argument("--assume", action="append", default=[], metavar="KEY=VALUE",
+                    help="passed to identify --assume (repeatable)")
     args = ap.parse_args(argv)
-    doc, elapsed, truth = run(args.rig, not args.unstated, args.seed)
+    doc, elapsed, truth = run(args.rig, not args.unstated, args.seed, zeta=args.zeta,
+                              assume=args.assume)
     for k, v in truth.items():
         got = doc["plant"].get(k)
         se = doc.get("uncertainty", {}).get(k)
