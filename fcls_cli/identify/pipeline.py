@@ -1242,16 +1242,17 @@ def identify(paths, experiment=None, assume=None, options=None):
                     h_at[v] = None
             return h_at[v]
 
+        # whether the experiment can be repeated does not depend on vs (> 0 throughout)
+        p["vs"] = vs
+        cfg = experiment_config(e3, p) if len(r3) == 1 else \
+            "several runs: the steady-state value is pooled over them"
+        if isinstance(cfg, str):  # cannot repeat the experiment: keep the plain value
+            est.source += f"; not checked by simulation ({cfg})"
+            est.caveat = est.caveat or ("from the steady-sliding relation alone, not "
+                                        "checked by simulation: biased where the stick "
+                                        "hunts near vs")
+            return plain
         for _ in range(II_ITERATIONS):
-            p["vs"] = vs
-            cfg = experiment_config(e3, p) if len(r3) == 1 else \
-                "several runs: the steady-state value is pooled over them"
-            if isinstance(cfg, str):  # cannot repeat the experiment: keep the plain value
-                est.source += f"; not checked by simulation ({cfg})"
-                est.caveat = est.caveat or ("from the steady-sliding relation alone, not "
-                                            "checked by simulation: biased where the stick "
-                                            "hunts near vs")
-                return plain
             h = h_of(vs)
             history.append((vs, h))
             if not h:

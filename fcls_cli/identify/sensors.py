@@ -149,18 +149,26 @@ def encoder_velocity(x_m, dt):
     return np.gradient(np.asarray(x_m, float), dt)
 
 
+def _lag_errors(v_m, v_enc, max_delay):
+    """Mean squared misfit of ``v_m`` against ``v_enc`` at each lag 0 to ``max_delay``
+    samples; None where the log is too short (under 10 samples a lag) to tell them."""
+    v, ve = np.asarray(v_m, float), np.asarray(v_enc, float)
+    n = len(v)
+    if n < 10 * (max_delay + 1):
+        return None
+    m = n - max_delay
+    return [float(np.mean((v[d:d + m] - ve[:m]) ** 2)) for d in range(max_delay + 1)]
+
+
 def infer_delay(v_m, v_enc, max_delay=MAX_DELAY):
     """Samples by which ``v_m`` lags ``v_enc`` (least squares over integer lags).
 
     A lag counts only where it lowers the mean squared misfit below ``DELAY_GAIN``
     times that of no lag (on a log without motion every lag fits alike).
     """
-    v, ve = np.asarray(v_m, float), np.asarray(v_enc, float)
-    n = len(v)
-    if n < 10 * (max_delay + 1):
+    errs = _lag_errors(v_m, v_enc, max_delay)
+    if errs is None:
         return 0
-    m = n - max_delay
-    errs = [float(np.mean((v[d:d + m] - ve[:m]) ** 2)) for d in range(max_delay + 1)]
     best = int(np.argmin(errs))
     return best if errs[best] < DELAY_GAIN * errs[0] else 0
 
@@ -170,12 +178,9 @@ def delay_determined(v_m, v_enc, delay, max_delay=MAX_DELAY):
     other lags: every other lag fits worse by more than ``DELAY_GAIN``. On a log that
     hardly moves (torque ramps, presliding) every lag fits alike: a held-out rig's ramp
     logs showed "delay 0", its gross-sliding logs, rightly, 1."""
-    v, ve = np.asarray(v_m, float), np.asarray(v_enc, float)
-    n = len(v)
-    if n < 10 * (max_delay + 1):
+    errs = _lag_errors(v_m, v_enc, max_delay)
+    if errs is None:
         return False
-    m = n - max_delay
-    errs = [float(np.mean((v[d:d + m] - ve[:m]) ** 2)) for d in range(max_delay + 1)]
     others = [e for d, e in enumerate(errs) if d != delay]
     return bool(others) and errs[delay] < DELAY_GAIN * min(others)
 
