@@ -5,6 +5,8 @@ PY := $(VENV)/bin/python
 FCLS := $(VENV)/bin/fcls
 STAMP := $(VENV)/.installed
 OUT := out
+# Test processes (pytest-xdist); `make test TEST_JOBS=1` runs in one process.
+TEST_JOBS ?= 2
 
 .DEFAULT_GOAL := help
 .PHONY: help venv demo sample-data thesis study test test-slow bench bench-short lint format clean wheel mutation
@@ -71,11 +73,11 @@ study: $(STUDY)/params.toml ## Example studies: coulomb tanh gain x margin; lugr
 	$(FCLS) sweep docs/studies/robust.toml --params $(STUDY)/params.toml -o $(STUDY)/robust --force
 	@echo "reports: $(abspath $(STUDY)/tanh_margin/report.html) $(abspath $(STUDY)/robust/report.html)"
 
-test: $(STAMP) ## Run the test suite (fast checks; under a few minutes)
-	$(PY) -m pytest -q
+test: $(STAMP) ## Run the test suite (fast checks, on TEST_JOBS=2 processes; under 5 minutes)
+	$(PY) -m pytest -q -n $(TEST_JOBS)
 
 test-slow: $(STAMP) ## Run the slow checks (CI runs them after make test)
-	$(PY) -m pytest -q -m slow
+	$(PY) -m pytest -q -m slow -n $(TEST_JOBS)
 
 MUTSTAMP := $(VENV)/.installed-mutation
 MODULES ?=

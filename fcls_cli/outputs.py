@@ -685,16 +685,18 @@ class Transaction:
         path = Path(path)
         if path.is_dir():
             return path
+        self.created_dirs.append(path)  # before it exists, as stage() does with its files
         try:
             os.mkdir(path)
         except FileExistsError:
+            self.created_dirs.remove(path)
             if not path.is_dir():
                 raise UsageError(f"{shown(path)}: exists and is not a directory") from None
             return path
         except OSError as exc:
+            self.created_dirs.remove(path)
             raise OutputError(f"{shown(path)}: cannot create the directory "
                               f"({_os_reason(exc)})") from None
-        self.created_dirs.append(path)
         return path
 
     def made_dir(self, path):
@@ -711,6 +713,10 @@ class Transaction:
         shown_as = Path(path)
         path = final_path(path)
         tmp = tmp_path(path)
+        # staged before the file exists: an interruption that lands just after os.open
+        # (the moment a watcher sees the file appear) still has it removed by discard()
+        self.staged.append((tmp, path))
+        self._names[tmp] = shown_as
         try:
             try:
                 fd = os.open(tmp, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o666)
@@ -718,9 +724,8 @@ class Transaction:
                 os.unlink(tmp)
                 fd = os.open(tmp, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o666)
         except OSError as exc:
+            self.staged.remove((tmp, path))
             raise OutputError(f"{shown(shown_as)}: cannot write ({_os_reason(exc)})") from None
-        self.staged.append((tmp, path))
-        self._names[tmp] = shown_as
         try:
             with os.fdopen(fd, "w+b") as fh:
                 write(fh)

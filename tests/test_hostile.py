@@ -818,6 +818,29 @@ def test_commit_refuses_an_input_named_only_after_the_work(tmp_path):
                       "fcls: error: in.h5: is also an input\n"))
 
 
+@pytest.mark.parametrize("what", ["file", "directory"])
+def test_an_interruption_just_after_the_temp_appears_removes_it(tmp_path, monkeypatch, what):
+    """The moment a watcher sees the temporary file (or planned directory) appear, the
+    signal can land before the transaction has noted it: an interrupted ``fcls import``
+    left ``.imp.h5.PID.tmp`` behind (slow suite, test_signal_into_a_real_long_write). The
+    interruption is planted right after the file system call returns."""
+    real = os.open if what == "file" else os.mkdir
+
+    def then_interrupted(*args, **kwargs):
+        out = real(*args, **kwargs)
+        if what == "file":
+            os.close(out)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(outputs.os, "open" if what == "file" else "mkdir", then_interrupted)
+    with pytest.raises(KeyboardInterrupt), outputs.Transaction(force=False) as tx:
+        if what == "file":
+            tx.stage_bytes(tmp_path / "out.txt", "data")
+        else:
+            tx.make_dir(tmp_path / "rep")
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
 EXTREME_VALUES = ["reference.omega=1e308", "reference.omega=1e300", "reference.amplitude=1e308",
                   "controller.K=1e308", "controller.K=1e300", "controller.tau_I=1e-308",
                   "plant.J=1e-308", "plant.Km=1e300", "plant.sigma0=1e300",

@@ -3,6 +3,7 @@ report's smaller items (order, labels, colours, provenance, cells)."""
 
 import csv
 import itertools
+import math
 import random
 import shlex
 import sys
@@ -221,13 +222,49 @@ def test_lugre4_from_zero_is_not_converged(tmp_path):
 
 # --- statistics -------------------------------------------------------------------------
 
+def compositions(n, parts):
+    """Every tuple of ``parts`` counts >= 0 that sum to ``n`` (stars and bars)."""
+    for bars in itertools.combinations(range(n + parts - 1), parts - 1):
+        edges = (-1, *bars, n + parts - 1)
+        yield tuple(edges[i + 1] - edges[i] - 1 for i in range(parts))
+
+
+def resample_median_counts(values):
+    """How many of the n^n ordered resamples have each median, one multiset at a time.
+
+    A resample that takes ``values[i]`` c_i times is one of n! / prod(c_i!) orderings
+    (the multinomial coefficient), so the n^n enumeration reduces to the C(2n-1, n)
+    multisets: 1716 for n = 7 instead of 823,543 rows.
+    """
+    n = len(values)
+    counts = {}
+    for c in compositions(n, n):
+        med = float(np.median(np.repeat(np.asarray(values), c)))
+        ways = math.factorial(n) // math.prod(math.factorial(k) for k in c)
+        counts[med] = counts.get(med, 0) + ways
+    return counts
+
+
 def exact_median_quantiles(values, level):
-    """The bootstrap distribution of the median, enumerated over every resample."""
-    meds = sorted(float(np.median([values[i] for i in idx]))
-                  for idx in itertools.product(range(len(values)), repeat=len(values)))
-    lo = meds[int(np.floor(0.5 * (1 - level) * (len(meds) - 1)))]
-    hi = meds[int(np.ceil(0.5 * (1 + level) * (len(meds) - 1)))]
-    return lo, hi, meds
+    """The bootstrap distribution of the median, enumerated over every resample.
+
+    Returns the sorted list's elements at the interval's two ranks and the counts of
+    each median among the n^n resamples (``resample_median_counts``).
+    """
+    counts = resample_median_counts(values)
+    total = len(values) ** len(values)
+
+    def at_rank(r):  # the r-th (0-based) element of the sorted list of all n^n medians
+        seen = 0
+        for med in sorted(counts):
+            seen += counts[med]
+            if r < seen:
+                return med
+        raise AssertionError(r)
+
+    lo = at_rank(int(np.floor(0.5 * (1 - level) * (total - 1))))
+    hi = at_rank(int(np.ceil(0.5 * (1 + level) * (total - 1))))
+    return lo, hi, counts
 
 
 def test_median_interval_against_every_resample():
@@ -238,8 +275,9 @@ def test_median_interval_against_every_resample():
     # exact ones, or next to them where the exact quantile sits on a step
     srt = sorted(values)
     assert abs(srt.index(lo) - srt.index(ex_lo)) <= 1 and abs(srt.index(hi) - srt.index(ex_hi)) <= 1
-    below = sum(m < lo for m in meds) / len(meds)
-    above = sum(m > hi for m in meds) / len(meds)
+    total = sum(meds.values())
+    below = sum(c for m, c in meds.items() if m < lo) / total
+    above = sum(c for m, c in meds.items() if m > hi) / total
     assert below <= 0.05 + 0.01 and above <= 0.05 + 0.01
 
 
@@ -336,9 +374,12 @@ def test_interval_endpoints_do_not_move_between_seeds():
 def test_exact_median_distribution_against_every_resample(values):
     """Even and odd counts, with ties: the closed form is the enumeration of all n^n."""
     n = len(values)
-    idx = np.array(list(itertools.product(range(n), repeat=n)))  # every resample, n^n
-    meds, freq = np.unique(np.median(np.asarray(values)[idx], axis=1), return_counts=True)
-    counts = {float(m): int(c) for m, c in zip(meds, freq, strict=True)}
+    counts = resample_median_counts(values)
+    assert sum(counts.values()) == n ** n
+    if n <= 6:  # the multiset count against the plain enumeration of every resample
+        idx = np.array(list(itertools.product(range(n), repeat=n)))
+        meds, freq = np.unique(np.median(np.asarray(values)[idx], axis=1), return_counts=True)
+        assert {float(m): int(c) for m, c in zip(meds, freq, strict=True)} == counts
     support, prob = median_distribution(values)
     assert list(support) == pytest.approx(sorted(counts))
     assert list(prob) == pytest.approx([counts[k] / n ** n for k in sorted(counts)], abs=1e-12)

@@ -18,11 +18,13 @@ without knowing the controller:
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
 from fcls_cli.model import friction
-from fcls_cli.model.plant import N_LOAD, builtin_load, open_loop
+from fcls_cli.model.plant import N_LOAD, open_loop_builtin
 
 STUCK_SAMPLES = 10  # a stuck state lasts this many samples ...
 STUCK_COUNTS = 1  # ... within this many encoder counts
@@ -40,6 +42,7 @@ LEVELS = ("Fc", "Fc_pos", "Fc_neg", "Fs", "Fs_pos", "Fs_neg")  # scaled together
 ALIGN_RANGE = (0.8, 1.25)  # a slip's friction scale (its run's level) is looked for here
 ALIGN_STEP, ALIGN_XTOL = 0.02, 2e-4  # the bracket about 1.0, brentq's tolerance
 ALIGN_TRAVEL, ALIGN_SECANT = 2e-4, 8  # onset matched to this share of the travel; steps
+MAX_THREADS = 4  # threads simulating the slips (:func:`_map_slips`)
 
 
 def resolving_substeps(J, sigma0, dt):
@@ -56,6 +59,31 @@ def resolving_substeps(J, sigma0, dt):
         return MIN_SUBSTEPS
     n = math.ceil(dt * math.sqrt(sigma0 / J) / PRESLIDE_STEP)
     return int(min(max(MIN_SUBSTEPS, n), MAX_SUBSTEPS))
+
+
+def _threads():
+    """Threads for the slips' simulations: the CPUs this process may use, at most
+    ``MAX_THREADS``."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        n = os.cpu_count() or 1
+    return max(1, min(MAX_THREADS, n))
+
+
+def _map_slips(fn, n):
+    """``[fn(i) for i in range(n)]``, on :func:`_threads` threads where there are several.
+
+    The slips are independent and each result goes to its own index, so the result is
+    the same in any order; the simulations run in the compiled kernel with the GIL
+    released (``open_loop``, ``nogil``), which is most of a slip's time (measured: 55 s
+    of 72 s of identify on the benchmark's 40 rig-like logs).
+    """
+    threads = _threads()
+    if threads == 1 or n < 2:
+        return [fn(i) for i in range(n)]
+    with ThreadPoolExecutor(max_workers=threads) as pool:
+        return list(pool.map(fn, range(n)))
 
 
 def _pack(plant, dt=1e-3):
@@ -197,7 +225,7 @@ class OpenLoopSlips:
         # at rest, the bristles hold the logged torque: z = Km u / sigma0 (within the bound)
         st = np.array([s["x_m"][k0], 0.0, _z_at_rest(q, self.km * s["u"][k0 - 1]), 0.0])
         sim = np.zeros((k1 - k0, 3))
-        open_loop(_pack(q, dt), u, dt, builtin_load, self._lp, st, sim)
+        open_loop_builtin(_pack(q, dt), u, dt, self._lp, st, sim)
         xs = d * (sim[:, 0] - s["x_m"][k0])
         return xs if np.all(np.isfinite(xs)) else None
 
@@ -298,23 +326,24 @@ class OpenLoopSlips:
         travel, ``mean(((t_sim - t_log) / n)^2)``. The scales are kept in
         ``self.scales`` (per slip, for the last plant).
         """
-        out = np.empty(len(self.items))
-        scales = np.full(len(self.items), math.nan)
-        for i, (_e, k0, k1, _d, _travel, logged) in enumerate(self.items):
-            scale = self._aligned_scale(i, plant)
-            c = None if scale is None else self._simulate(i, plant, scale)
-            if c is None:
-                out[i] = np.inf
-                continue
-            scales[i] = scale
-            n = k1 - k0
-            err = 0.0
-            for t_sim, t_log in zip(c[1:], logged[1:], strict=True):
-                t_sim = n if t_sim is None else t_sim  # never got there: the whole slip late
-                err += ((t_sim - t_log) / n) ** 2
-            out[i] = err / (len(TRAVEL_FRACTIONS) - 1)
-        self.scales = scales
-        return out
+        results = _map_slips(lambda i: self._slip_error(i, plant), len(self.items))
+        self.scales = np.array([sc for _, sc in results], float)
+        return np.array([err for err, _ in results], float)
+
+    def _slip_error(self, i, plant):
+        """Slip ``i``'s timing error at ``plant`` and its friction scale (inf, nan if it
+        cannot be started on time or diverged)."""
+        _e, k0, k1, _d, _travel, logged = self.items[i]
+        scale = self._aligned_scale(i, plant)
+        c = None if scale is None else self._simulate(i, plant, scale)
+        if c is None:
+            return math.inf, math.nan
+        n = k1 - k0
+        err = 0.0
+        for t_sim, t_log in zip(c[1:], logged[1:], strict=True):
+            t_sim = n if t_sim is None else t_sim  # never got there: the whole slip late
+            err += ((t_sim - t_log) / n) ** 2
+        return err / (len(TRAVEL_FRACTIONS) - 1), scale
 
     def run_scales(self):
         """Median friction scale per run (path, run) for the last plant: the run-to-run
@@ -376,8 +405,8 @@ def fit_windows(e, plant, km, window_s=FIT_WINDOW_S):
             z0 = math.copysign(g / s0, v0) if v0 != 0 else 0.0
         st = np.array([x0, v0, z0, 0.0])
         sim = np.zeros((k1 - k0, 3))
-        open_loop(p, np.ascontiguousarray(s["u"][k0:k1], dtype=float), dt, builtin_load, lp,
-                  st, sim)
+        open_loop_builtin(p, np.ascontiguousarray(s["u"][k0:k1], dtype=float), dt, lp, st,
+                          sim)
         sim_x[k0:k1], sim_v[k0:k1] = sim[:, 0], sim[:, 1]
     err_v, err_x = sim_v - e.v, sim_x - x_m
     if not (np.all(np.isfinite(err_v)) and np.all(np.isfinite(err_x))):

@@ -416,7 +416,7 @@ def step2_matched(t, u_held, x_m, km, plant, band, resolution, rows, source="",
 
     from fcls_cli.config import default_config
     from fcls_cli.model import friction
-    from fcls_cli.model.plant import N_LOAD, builtin_load, open_loop
+    from fcls_cli.model.plant import N_LOAD, open_loop_builtin
 
     dt = float(t[1] - t[0])
     base = dict(default_config()["plant"])
@@ -445,7 +445,7 @@ def step2_matched(t, u_held, x_m, km, plant, band, resolution, rows, source="",
             p = friction.pack(pl)
             st = np.array([x0, 0.0, 0.0, 0.0])
             sim = np.zeros((len(seg), 3))
-            open_loop(p, seg, dt, builtin_load, lp, st, sim)
+            open_loop_builtin(p, seg, dt, lp, st, sim)
             return _crossing(sim[:, 0], x0, level) - t_meas
 
         # Fs >= Fc (below it the model is another one, and may cross at the same moment)

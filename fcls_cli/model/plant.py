@@ -449,7 +449,7 @@ OPEN_LOOP_SIG = types.void(types.float64[:], types.float64[:], types.float64, LO
                            types.float64[:], types.float64[:], types.float64[:, :])
 
 
-@nb.njit(OPEN_LOOP_SIG, cache=True)
+@nb.njit(OPEN_LOOP_SIG, cache=True, nogil=True)  # nogil: identify simulates slips on threads
 def open_loop(p, u, dt, load_fn, lp, st, out):
     """Drive the plant open loop with ``u[k]`` (V) held per sample.
 
@@ -459,3 +459,16 @@ def open_loop(p, u, dt, load_fn, lp, st, out):
     for k in range(u.shape[0]):
         out[k, 0], out[k, 1], out[k, 2] = st[0], st[1], st[2]
         plant_step(p, st, u[k], k * dt, dt, 1.0, load_fn, lp)
+
+
+# builtin_load compiled a second time, as a C callback: a kernel called from Python with a
+# jitted function as its argument has numba look up that function's compiled address on
+# every call (about 60 us, as long as simulating a short slip); a cfunc's address is fixed
+# (about 25 us). identify's step 3 makes some 10^5 such calls.
+BUILTIN_LOAD_C = nb.cfunc(LOAD_SIG, cache=True)(builtin_load.py_func)
+
+
+def open_loop_builtin(p, u, dt, lp, st, out):
+    """:func:`open_loop` with the built-in load (:func:`builtin_load`, parameters ``lp``),
+    for the many short simulations called from Python."""
+    open_loop(p, u, dt, BUILTIN_LOAD_C, lp, st, out)
