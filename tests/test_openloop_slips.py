@@ -146,6 +146,33 @@ def test_the_slips_error_is_a_function_of_the_plant_alone(tmp_path):
         assert np.array_equal(again, first), (vs, np.max(np.abs(again - first)))
 
 
+def test_slips_on_threads_give_what_one_thread_gives(tmp_path, monkeypatch):
+    """The slips are simulated on threads (:func:`openloop._map_slips`): errors and
+    scales are the same numbers, in the same order, as on one thread; an error in one
+    slip is raised, not lost."""
+    t = F.RIG_LIKE.truth
+    runs = _experiments(tmp_path, t, "low_velocity", 2, 7, 0.03, shape="triangle",
+                        amplitude=0.05, period=6.0, cycles=1)
+    wins = openloop.OpenLoopSlips(runs, t.Km)
+    got = {}
+    for threads in (1, 3):
+        monkeypatch.setattr(openloop, "MAX_THREADS", threads)
+        if threads > 1:
+            monkeypatch.setattr(openloop, "_threads", lambda n=threads: n)
+        got[threads] = (wins.errors(_plant(t, vs=t.vs * 1.3)), wins.scales.copy())
+    assert len(got[1][0]) >= openloop.MIN_SLIPS
+    assert np.array_equal(got[1][0], got[3][0]) and np.array_equal(got[1][1], got[3][1])
+
+    def boom(i):
+        if i == 5:
+            raise ValueError("slip 5")
+        return i
+
+    with pytest.raises(ValueError, match="slip 5"):
+        openloop._map_slips(boom, 40)
+    assert openloop._map_slips(lambda i: i * i, 9) == [i * i for i in range(9)]
+
+
 @pytest.mark.slow
 def test_vs_with_run_to_run_variation_and_an_odd_first_run(tmp_path):
     """RIG_LIKE, 5 runs of each experiment with 3 % run-to-run friction variation, the

@@ -82,8 +82,11 @@ def _map_slips(fn, n):
     threads = _threads()
     if threads == 1 or n < 2:
         return [fn(i) for i in range(n)]
-    with ThreadPoolExecutor(max_workers=threads) as pool:
+    pool = ThreadPoolExecutor(max_workers=threads)
+    try:
         return list(pool.map(fn, range(n)))
+    finally:  # an interruption (or an error) leaves the queued slips unrun
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _pack(plant, dt=1e-3):
