@@ -156,8 +156,17 @@ def run_mutmut(modules):
     env = dict(os.environ, PYTHONPATH=str(MUTANTS))
     cmd = [sys.executable, "-m", "mutmut", "run", "--max-children", "1",
            *[m + ".*" for m in modules]]
+    fresh = not (MUTANTS / "tests").is_dir()
     print("+", " ".join(cmd), flush=True)
-    return subprocess.call(cmd, cwd=ROOT, env=env)
+    rc = subprocess.call(cmd, cwd=ROOT, env=env)
+    if rc and fresh and (MUTANTS / "tests").is_dir():
+        # measured with mutmut 3.10: the run that creates mutants/ fails its stats run
+        # ("No module named 'tests'" collecting the selection from mutants/tests/, which
+        # did not exist when the process started); the next run, on the same mutants,
+        # collects them
+        print("+ again (the first run created mutants/)", flush=True)
+        rc = subprocess.call(cmd, cwd=ROOT, env=env)
+    return rc
 
 
 def write_diffs(names, out):
