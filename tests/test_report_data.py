@@ -815,3 +815,73 @@ def test_a_narrow_log_axis_becomes_linear():
     labels = [t.get_text() for t in narrow.get_yticklabels() if t.get_text()]
     assert labels and all("e" not in t and "10^" not in t for t in labels), labels
     plt.close(fig)
+
+
+# --- the scenario's description (_describe), on hand-made logs -----------------------------
+
+class _FakeLog:
+    """What :func:`data._describe` reads of a log: config, attrs, duration."""
+
+    def __init__(self, config, attrs=None, duration=20.0):
+        self.config = config
+        self.attrs = {"sample_rate_hz": 1000.0, **(attrs or {})}
+        self.duration = duration
+
+
+def test_describe_a_simulation_line_by_line():
+    """Every line, written out by hand from the config: the generator with its numbers,
+    the plant's first eight keys then the per-direction ones, the PI keys in their order,
+    and only the sensor and disturbance values that differ from ideal."""
+    cfg = {
+        "reference": {"name": "turnaround", "a": 50.0, "v_max": 20, "label": "x"},
+        "plant": {"model": "lugre", "J": 7.9e-6, "Km": 0.1, "Fc": 0.002, "Fs": 0.0026,
+                  "vs": 0.02, "sigma0": 400.0, "sigma1": 0.05, "sigma2": 4e-5,
+                  "Fc_pos": 0.0021, "Fc_neg": None, "Fs_neg": 0.0025, "substeps": 20},
+        "controller": {"tau_I": 0.02, "K": 0.01, "u_max": 4.8, "other": 1},
+        "sensors": {"encoder_resolution": 1.3e-5, "tacho_gain": 1.0, "tacho_noise": 0.05,
+                    "velocity_source": "encoder", "difference_samples": 1, "flag": True,
+                    "velocity_delay": 0, "unlisted": 0.0},
+        "disturbances": {"load_torque": 0.0, "ripple_amplitude": 1e-4, "drift": "heating",
+                         "ripple_frequency": 3},
+    }
+    got = data._describe(_FakeLog(cfg, duration=12.5))
+    assert got == [
+        ("reference", "turnaround (a = 50, v_max = 20, label = x)"),
+        ("duration", "12.5 s at 1000 Hz"),
+        ("plant", "lugre: J = 7.9e-06, Km = 0.1, Fc = 0.002, Fs = 0.0026, vs = 0.02, "
+                  "sigma0 = 400, sigma1 = 0.05, sigma2 = 4e-05; Fc_pos = 0.0021, "
+                  "Fs_neg = 0.0025"),
+        ("PI", "K = 0.01, tau_I = 0.02, u_max = 4.8"),
+        ("rig effects", "encoder_resolution = 1.3e-05, tacho_noise = 0.05, "
+                        "velocity_source = encoder, flag = true, ripple_amplitude = 0.0001, "
+                        "ripple_frequency = 3, drift = heating"),
+    ]
+
+
+def test_describe_ideal_sensors_and_an_empty_config():
+    ideal = {"reference": {"name": "sine"}, "plant": {"model": "coulomb", "Fc": 0.002},
+             "sensors": {"tacho_gain": 1.0, "velocity_source": "tacho"},
+             "disturbances": {"drift": "none", "load_torque": 0}}
+    got = dict(data._describe(_FakeLog(ideal, {"sample_rate_hz": 20000})))
+    assert got == {"reference": "sine ()", "duration": "20 s at 20000 Hz",
+                   "plant": "coulomb: Fc = 0.002", "PI": "",
+                   "rig effects": "none (ideal sensors)"}
+    empty = dict(data._describe(_FakeLog(None)))
+    assert empty == {"reference": "? ()", "duration": "20 s at 1000 Hz", "plant": "?: ",
+                     "PI": "", "rig effects": "none (ideal sensors)"}
+
+
+@pytest.mark.parametrize("parent, made, want", [
+    (json.dumps({"path": "rig.h5", "sha256": "ab"}),
+     {"name": "turnaround", "a": 50.0}, "replayed from rig.h5, made with turnaround (a = 50)"),
+    (json.dumps({"sha256": "ab"}), None, "replayed from a log"),  # no path in it
+    ("not json", {"a": 1.0}, "replayed from a log"),  # a generator without a name
+    (json.dumps(["rig.h5"]), {"name": "sine"}, "replayed from a log, made with sine ()"),
+    (None, {"name": "sine", "w": 2}, "replayed from a log, made with sine (w = 2)"),
+])
+def test_describe_a_replay_names_its_parent_and_generator(parent, made, want):
+    cfg = {"reference": {"name": "log", "path": "x.h5"},
+           "replay": {"parent": {"reference": made}} if made is not None else {}}
+    attrs = {"parent": parent} if parent is not None else {}
+    got = dict(data._describe(_FakeLog(cfg, attrs)))
+    assert got["reference"] == want
