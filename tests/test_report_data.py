@@ -9,6 +9,7 @@ for ``make mutation`` to run them once per mutant of ``report/data.py``.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import math
@@ -885,3 +886,63 @@ def test_describe_a_replay_names_its_parent_and_generator(parent, made, want):
     attrs = {"parent": parent} if parent is not None else {}
     got = dict(data._describe(_FakeLog(cfg, attrs)))
     assert got["reference"] == want
+
+
+def test_scenario_key_by_hand():
+    """The key two logs must share to be compared: the planned duration (else the log's),
+    the sample rate, every plant key and every PI key (None where absent), sensors and
+    disturbances as logged."""
+    cfg = {"run": {"duration": 30.0}, "plant": {"J": 1e-5, "Fc": 0.002, "extra": 1},
+           "controller": {"K": 0.01, "tau_I": 0.02, "other": 3},
+           "sensors": {"tacho_noise": 0.05}, "disturbances": {"drift": "heating"}}
+    key = data.scenario_key(_FakeLog(cfg, {"sample_rate_hz": 2000}, duration=12.0))
+    assert key == {
+        "reference": {"duration": 30.0, "sample_rate_hz": 2000.0},
+        "plant": {k: {"J": 1e-5, "Fc": 0.002}.get(k) for k in data.PLANT_KEYS},
+        "controller": {k: {"K": 0.01, "tau_I": 0.02}.get(k) for k in data.PI_KEYS},
+        "sensors": {"tacho_noise": 0.05}, "disturbances": {"drift": "heating"},
+    }
+    assert list(key["plant"]) == list(data.PLANT_KEYS)
+    assert list(key["controller"]) == list(data.PI_KEYS)
+    assert isinstance(key["reference"]["sample_rate_hz"], float)
+    bare = data.scenario_key(_FakeLog(None, duration=12.0))
+    assert bare == {"reference": {"duration": 12.0, "sample_rate_hz": 1000.0},
+                    "plant": dict.fromkeys(data.PLANT_KEYS),
+                    "controller": dict.fromkeys(data.PI_KEYS),
+                    "sensors": {}, "disturbances": {}}
+    # no planned duration in [run]: the log's own
+    assert data.scenario_key(_FakeLog({"run": {}}, duration=7.0))["reference"]["duration"] == 7.0
+
+
+def test_json_fields_name_by_name(report):
+    """Every key of the JSON, and each run's value against its entry's attribute: a
+    renamed key or a field filled from the wrong attribute shows."""
+    j = data.to_json(report)
+    assert set(j) == {"title", "version", "command", "options", "health_thresholds",
+                      "window", "inputs", "scenarios"}
+    assert j["version"] == report.version
+    assert j["inputs"] == [{"path": p, "sha256": h} for p, h in report.inputs]
+    sc, rsc = j["scenarios"][0], report.scenarios[0]
+    assert set(sc) == {"index", "description", "differs", "baseline", "notes", "replays",
+                       "not_run", "ranking", "window", "baseline_flagged", "flagged", "runs"}
+    assert sc["description"] == dict(rsc.description) and sc["differs"] == rsc.differs
+    assert sc["notes"] == rsc.notes and sc["replays"] == rsc.replays
+    assert sc["not_run"] == rsc.not_run and sc["window"] == rsc.window
+    assert sc["ranking"] == [list(x) if isinstance(x, tuple) else x for x in rsc.ranking]
+    assert len(sc["runs"]) == len(rsc.entries)
+    for r, e in zip(sc["runs"], rsc.entries, strict=True):
+        assert set(r) == {
+            "label", "compensator", "family", "path", "sha256", "factor", "factor_ci",
+            "factor_true", "factor_true_ci", "factor_by_direction", "flagged", "health",
+            "factor_marks", "windows_cut", "corner_inside", "stopped", "training",
+            "replay_of", "estimates", "summary", "by_direction", "rms_error",
+            "high_velocity_rms", "reversals"}
+        assert (r["label"], r["compensator"], r["path"]) == (e.label, e.compensator, e.path)
+        assert r["health"] == [dataclasses.asdict(c) for c in e.health] and r["health"]
+        assert r["factor_marks"] == e.factor_marks and r["windows_cut"] == e.cuts
+        assert r["corner_inside"] == e.corners and r["training"] == e.training
+        assert r["replay_of"] == e.replay_of
+        assert r["rms_error"] == e.metrics["rms_error"]
+        assert r["high_velocity_rms"] == e.metrics["high_velocity_rms"]
+        if e.factor_ci is None:
+            assert r["factor_ci"] is None
