@@ -22,7 +22,7 @@ import pytest
 from fcls_cli import log as logmod
 from fcls_cli.config import ConfigBuilder
 from fcls_cli.errors import DataError
-from fcls_cli.metrics import MetricOptions, bootstrap_ratio_ci
+from fcls_cli.metrics import MetricOptions, bootstrap_ratio_ci, run_metrics
 from fcls_cli.report import data
 
 RATE = 1000.0
@@ -946,3 +946,39 @@ def test_json_fields_name_by_name(report):
         assert r["high_velocity_rms"] == e.metrics["high_velocity_rms"]
         if e.factor_ci is None:
             assert r["factor_ci"] is None
+
+
+def test_log_health_reads_the_planned_duration_true_velocity_and_training(tmp_path):
+    """log_health's metrics are run_metrics of the log's own signals: the true velocity
+    where the log has one, a_ref, and the planned duration of [run] (a run stopped at
+    8 s of a planned 12 s); the training attribute is parsed, and a damaged one or a log
+    without v_ref is a DataError naming the file."""
+    cfg = base_config()
+    path = make_log(tmp_path / "stopped.h5", BASE[:7], cfg=cfg, true_factor=0.5,
+                    duration=8.0, attrs={"training": json.dumps({"periods": 5})})
+    log = logmod.read_log(path)
+    health, rm, training = data.log_health(log)
+    s = log.signals
+    want = run_metrics(s["t"], s["v_ref"], s["v_m"], MetricOptions(), v_true=s["v"],
+                       a_ref=s["a_ref"], duration=DURATION)
+    assert rm.summary == want.summary and rm.summary["bump_true"] is not None
+    assert [r.bump_true for r in rm.reversals] == [r.bump_true for r in want.reversals]
+    assert [r.warmup for r in rm.reversals] == [r.warmup for r in want.reversals]
+    # the planned 12 s, not the 8 s logged, sets the warm-up (half of 12 s: 6 s)
+    assert [r.t for r in rm.reversals if r.warmup] == pytest.approx([1.0, 2, 3, 4, 5])
+    assert training == {"periods": 5}
+    assert {c.name for c in health} >= {"saturation"}
+    assert health == data.log_health(log, MetricOptions(), data.HealthThresholds())[0]
+    unplanned = logmod.read_log(make_log(tmp_path / "free.h5", BASE[:7], duration=8.0,
+                                         cfg={k: v for k, v in cfg.items() if k != "run"}))
+    _, rm2, tr2 = data.log_health(unplanned)
+    assert [r.t for r in rm2.reversals if r.warmup] == pytest.approx([1.0, 2, 3])  # 4 of 8 s
+    assert tr2 is None and rm2.summary["bump_true"] is None
+    log.attrs["training"] = "{not json"
+    with pytest.raises(DataError, match=r"^x\.h5: attribute 'training' is not JSON$"):
+        data.log_health(log, path="x.h5")
+    with pytest.raises(DataError, match="stopped.h5: attribute 'training'"):
+        data.log_health(log)
+    del log.signals["v_ref"]
+    with pytest.raises(DataError, match="v_ref.*for the reversal analysis"):
+        data.log_health(log)
