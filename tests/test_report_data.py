@@ -982,3 +982,83 @@ def test_log_health_reads_the_planned_duration_true_velocity_and_training(tmp_pa
     del log.signals["v_ref"]
     with pytest.raises(DataError, match="v_ref.*for the reversal analysis"):
         data.log_health(log)
+
+
+def colours_by_the_rule(labels):
+    """The colour rule of :func:`data._assign_colors`' docstring, written again: a
+    compensator's own colour; a variant's hash colour unless another label has it, then
+    the next free one from its hash (its hash colour when none is free); a label's
+    repeats each the next colour from hash + k that no run has, with a line style."""
+    pal, comp = data.VARIANT_COLORS, data.COMPENSATOR_COLORS
+    colours, styles, owner = {}, {}, {}
+    for i, lab in enumerate(labels):
+        if lab in comp:
+            colours[i] = comp[lab]
+            owner.setdefault(comp[lab], lab)
+    for i, lab in enumerate(labels):
+        if lab in comp:
+            continue
+        h = zlib.crc32(lab.encode()) % len(pal)
+        owned = [c for c, who in owner.items() if who == lab]
+        if owned:
+            colours[i] = owned[0]
+        else:
+            free = [pal[(h + j) % len(pal)] for j in range(len(pal))
+                    if pal[(h + j) % len(pal)] not in owner]
+            colours[i] = free[0] if free else pal[h]
+        owner.setdefault(colours[i], lab)
+    used = [colours[i] for i in range(len(labels))]
+    count = {}
+    for i, lab in enumerate(labels):
+        count[lab] = count.get(lab, 0) + 1
+        k = count[lab] - 1
+        if k == 0:
+            continue
+        h = zlib.crc32(lab.encode()) + k
+        order = [pal[(h + j) % len(pal)] for j in range(len(pal))]
+        colours[i] = next((c for c in order if c not in used), order[0])
+        used.append(colours[i])
+        styles[i] = data.DUPLICATE_STYLES[(k - 1) % len(data.DUPLICATE_STYLES)]
+    return [colours[i] for i in range(len(labels))], styles
+
+
+@pytest.mark.parametrize("labels", [
+    ["none", "g3", "g33", "coulomb", "g3"],
+    ["lfffc", "lfffc", "lfffc", "lfffc", "lfffc", "lfffc"],  # a compensator repeated
+    ["a", "b", "a", "none", "a", "c"],
+    [f"v{i}" for i in range(16)] + ["v3", "v3"],  # more variants than colours
+    ["none", "coulomb", "lugre1", "lugre4", "lugre4_robust", "lfffc", "lfffc2", "fixed"],
+])
+def test_colours_follow_the_rule(labels):
+    es = [entry(x) for x in labels]
+    data._assign_colors(es)
+    colours, styles = colours_by_the_rule(labels)
+    assert [e.color for e in es] == colours
+    for i, e in enumerate(es):
+        assert e.linestyle == styles.get(i, entry("x").linestyle), (i, labels[i])
+
+
+def test_replay_provenance_more_cases():
+    """The cases the first test leaves open: two runs without a run number, the sha256
+    from config["replay"] where the parent attribute has none, signals.* assumed, a
+    disturbance key and two sensor keys named in order, an empty assumed dict."""
+    def log(replay, parent):
+        return logmod.Log(attrs={"parent": json.dumps(parent)}, signals={}, units={},
+                          config={"replay": replay})
+    line, assumed, not_run = data.replay_provenance(log(
+        {"parent": {"source": "rig", "runs": 2, "sha256": "cfg", "path": "other.h5"},
+         "assumed": {"signals.u": "V", "sensors.tacho_noise": 0.0,
+                     "sensors.encoder_resolution.x": 1.0, "disturbances.ripple_amplitude": 0,
+                     "plant.Km": 0.1}, "not_run": "nothing"},
+        {"path": "rig.h5"}))
+    assert line == ("replay of rig log rig.h5 (run 1 of 2, sha256 cfg) on the plant the log "
+                    "was simulated with")
+    assert assumed == ("not stated by the rig log, assumed: signals.u = V; sensors ideal: "
+                       "tacho_noise, encoder_resolution.x; disturbances none: "
+                       "ripple_amplitude")
+    assert not_run == {}
+    line, assumed, _ = data.replay_provenance(log({"parent": {"runs": 2, "run": 2},
+                                                   "assumed": {}}, {"sha256": "p"}))
+    assert line == "replay of a log ? (run 2 of 2, sha256 p) on the plant the log was " \
+                   "simulated with"
+    assert assumed is None
