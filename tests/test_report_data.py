@@ -1062,3 +1062,37 @@ def test_replay_provenance_more_cases():
     assert line == "replay of a log ? (run 2 of 2, sha256 p) on the plant the log was " \
                    "simulated with"
     assert assumed is None
+
+
+def test_zoom_on_the_baselines_last_evaluated_reversal():
+    """_choose_zoom: the baseline's (by label or compensator) last evaluated reversal,
+    rounded to 1e-6 s as the windows are keyed; runs that reached it get its window, the
+    rest none, and every run's windows are dropped. No evaluated reversal: no zoom."""
+    from types import SimpleNamespace
+
+    def run(label, comp, times, warm=()):
+        e = entry(label)
+        e.compensator = comp
+        e.metrics = {"reversals": [{"t": t, "warmup": t in warm} for t in times]}
+        e.plot = data.PlotData()
+        e.plot.windows = {round(t, 6): (f"t{t}", f"r{label}", f"m{label}") for t in times}
+        return e
+
+    a = run("a", "coulomb", [1.0, 2.0, 3.0000004], warm=(1.0,))
+    b = run("base", "none", [1.0, 2.0, 3.0000001, 4.0], warm=(1.0, 4.0))  # 4.0 in warm-up
+    c = run("c", "lugre1", [1.0, 2.0])  # stopped before 3 s
+    sc = SimpleNamespace(entries=[a, b, c], zoom_reversal=None)
+    data._choose_zoom(sc, "none")  # by compensator
+    assert sc.zoom_reversal == 3.0000001
+    assert (a.plot.zoom_t, a.plot.zoom_v_ref, a.plot.zoom_v_m) == ("t3.0000004", "ra", "ma")
+    assert (b.plot.zoom_t, b.plot.zoom_v_m) == ("t3.0000001", "mbase")
+    assert c.plot.zoom_t is None
+    assert a.plot.windows == {} and b.plot.windows == {} and c.plot.windows == {}
+    a2, c2 = run("a", "coulomb", [1.0, 2.0]), run("c", "lugre1", [1.0, 2.0, 5.0])
+    sc2 = SimpleNamespace(entries=[a2, c2], zoom_reversal=None)
+    data._choose_zoom(sc2, "c")  # by label
+    assert sc2.zoom_reversal == 5.0 and c2.plot.zoom_t == "t5.0" and a2.plot.zoom_t is None
+    d = run("d", "none", [1.0], warm=(1.0,))
+    sc3 = SimpleNamespace(entries=[d], zoom_reversal=None)
+    data._choose_zoom(sc3, "absent")  # the first run stands in; nothing evaluated
+    assert sc3.zoom_reversal is None and d.plot.windows == {1.0: ("t1.0", "rd", "md")}
