@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 FCLS := $(VENV)/bin/fcls
 STAMP := $(VENV)/.installed
 OUT := out
-# Test processes (pytest-xdist); `make test TEST_JOBS=1` runs in one process.
+# Test processes (pytest-xdist); `make test TEST_JOBS=0` runs the suite in this process.
 TEST_JOBS ?= 2
 
 .DEFAULT_GOAL := help
