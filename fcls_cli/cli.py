@@ -540,8 +540,10 @@ Examples:
               help="Step 1: use samples with |v| above this, rad/s.")
 @click.option("--forgetting", type=float, default=1.0, show_default=True,
               help="Step 1: EWRLS forgetting factor (0 < lambda <= 1).")
-@click.option("--zeta", type=float, default=1.0, show_default=True,
-              help="Damping for sigma1 = 2 zeta sqrt(sigma0 J) - sigma2.")
+@click.option("--zeta", type=float, default=None,
+              help="State the bristle damping: sigma1 = 2 zeta sqrt(sigma0 J) - sigma2. "
+                   "Without it zeta is 1 and, on a rig's low-velocity logs, sigma1 is "
+                   "fitted to the open-loop slips where they favour another value.")
 @click.option("--force", is_flag=True, help="Overwrite existing outputs.")
 @click.pass_obj
 def identify(v, logs, out, report_path, experiments, assumptions, v_min, forgetting, zeta,

@@ -250,7 +250,8 @@ def identify_options(v_min, forgetting, zeta, assumed):
     """The numeric options of ``identify``."""
     number("--v-min", v_min, low=0.0, strict_low=True)
     number("--forgetting", forgetting, low=0.0, high=1.0, strict_low=True)
-    number("--zeta", zeta, low=0.0, strict_low=True)
+    if zeta is not None:
+        number("--zeta", zeta, low=0.0, strict_low=True)
     assumptions(assumed)
 
 

@@ -72,9 +72,10 @@ def main(argv=None):
     ap.add_argument("--zeta", type=float, help="the true sigma1 at this damping ratio")
     ap.add_argument("--assume", action="append", default=[], metavar="KEY=VALUE",
                     help="passed to identify --assume (repeatable)")
+    ap.add_argument("--dir", help="write the CSVs, logs and p.toml here (kept)")
     args = ap.parse_args(argv)
-    doc, elapsed, truth = run(args.rig, not args.unstated, args.seed, zeta=args.zeta,
-                              assume=args.assume)
+    doc, elapsed, truth = run(args.rig, not args.unstated, args.seed, directory=args.dir,
+                              zeta=args.zeta, assume=args.assume)
     for k, v in truth.items():
         got = doc["plant"].get(k)
         se = doc.get("uncertainty", {}).get(k)

@@ -45,6 +45,11 @@ SHOOT_CONTRAST = 0.15  # the minimum must lie this far below the error at vs x/�
 SIGMA1_FACTOR = 2.0  # Fs's and vs's standard errors: the match and the slips' minimum with
 # sigma1 x/÷ this (zeta 0.5 to 2)
 SIGMA1_XATOL = 0.02  # ... that minimum's tolerance in ln vs (Brent within a step)
+# the bristle damping from the slips (open loop): the identification is run again with
+# sigma1 at the damping-ladder point whose slip error is lowest, x/÷ SIGMA1_FACTOR from the
+# damping rule's, then x/÷ SIGMA1_FINE from there, while the slip error falls by DAMPING_GAIN
+SIGMA1_FINE, DAMPING_GAIN, DAMPING_PASSES = math.sqrt(2.0), 0.05, 3
+DAMPING_RANGE = (1.0 / 8.0, 8.0)  # ... within this multiple of the damping rule's sigma1
 VS_ALLOW = 2.0  # vs not singled out: the vs whose slip error is within this x the best ...
 VS_MAX_RSE = 1.0  # open-loop slips: vs is not identified when its standard error exceeds this
 OPEN_SHARE, OPEN_RESAMPLES = 0.95, 400  # open-loop slips: the minimum must stay lowest in
@@ -76,6 +81,16 @@ class Options:
     min_counts: int = 5  # step 4: presliding span needed, encoder counts
     zeta: float = 1.0  # sigma1 = 2 zeta sqrt(sigma0 J) - sigma2
     seed: int = 0
+    fit_damping: bool = True  # sigma1 from the open-loop slips where they determine it
+
+
+@dataclass(frozen=True)
+class Damping:
+    """The bristle damping of one pass: the damping rule's, or a value the slips chose."""
+
+    sigma1: float | None = None  # None: the damping rule's (zeta)
+    factor: float = SIGMA1_FACTOR  # its uncertainty: standard errors carry sigma1 x/÷ this
+    source: str = ""  # where the value came from (for [source])
 
 
 @dataclass
@@ -583,9 +598,35 @@ def identify(paths, experiment=None, assume=None, options=None):
             raise UsageError(f"--assume {k}={v}: not a finite number")
         schema[k].check(v, f"--assume {k}")
     opt = options or Options()
-    rng = np.random.default_rng(opt.seed)
     exps, inputs, notes = load_experiments(paths, experiment)
-    result = IdentifyResult(inputs=inputs, notes=notes)
+    result = identify_pass(exps, inputs, notes, assume, opt)
+    if opt.fit_damping and "sigma1" not in assume:
+        result = fit_damping(result, lambda damping: identify_pass(exps, inputs, notes, assume,
+                                                                   opt, damping), opt.zeta)
+    result.fit = validate(result, exps)
+    result.warnings.extend(fit_warnings(result.fit))
+    return result
+
+
+def identify_pass(exps, inputs, notes, assume, opt, damping=Damping()):
+    """One pass of the identification's steps over loaded experiments (no ``[fit]``).
+
+    Parameters
+    ----------
+    exps, inputs, notes
+        From :func:`load_experiments`.
+    assume : dict
+        Checked assumed values.
+    opt : Options
+    damping : Damping
+        The bristle damping the simulations use (the damping rule's by default).
+
+    Returns
+    -------
+    IdentifyResult
+    """
+    rng = np.random.default_rng(opt.seed)
+    result = IdentifyResult(inputs=list(inputs), notes=list(notes))
     km, km_assumed, km_source = _km(exps, assume)
     first_t = next(e.log.signals["t"] for es in exps.values() for e in es)
     dt_log = float(first_t[1] - first_t[0]) if len(first_t) > 1 else 1e-3
@@ -662,14 +703,25 @@ def identify(paths, experiment=None, assume=None, options=None):
     def run2(elastic=0.0):
         return per_run(result, 2, "Fs", r2, lambda e: step2_one(e, elastic), need=("J",))
 
+    def damping_words():
+        """What sigma1 is in this pass, for the sources."""
+        return ("the damping rule's, not identified" if damping.sigma1 is None else
+                "from the slips' error, to within that factor")
+
     def damping_sigma1(s0):
         """``sigma1 = 2 zeta sqrt(sigma0 J) - sigma2``: the damping rule (spec step 4)."""
         return 2.0 * opt.zeta * math.sqrt(s0 * val("J")) - (val("sigma2") or 0.0)
 
+    def sigma1_of(s0):
+        """sigma1 for the simulations: assumed, this pass's damping, or the rule's at ``s0``."""
+        if damping.sigma1 is not None:
+            return assume.get("sigma1", damping.sigma1)
+        return assume.get("sigma1", max(damping_sigma1(s0), 0.0))
+
     def sim_plant(s0):
-        """The identified J, Fc, sigma2 with Km, ``s0`` and its damping-rule sigma1."""
+        """The identified J, Fc, sigma2 with Km, ``s0`` and its sigma1 (:func:`sigma1_of`)."""
         p = {k: val(k) for k in ("J", "Fc", "sigma2") if val(k) is not None}
-        p.update(Km=km, sigma0=s0, sigma1=assume.get("sigma1", max(damping_sigma1(s0), 0.0)))
+        p.update(Km=km, sigma0=s0, sigma1=sigma1_of(s0))
         # the simulator's own sub-steps on its own logs; on a rig's, sub-steps that resolve
         # this plant's presliding mode at the logs' sample time
         p["substeps"] = own_substeps or openloop.resolving_substeps(p.get("J"), s0, dt_log)
@@ -911,7 +963,7 @@ def identify(paths, experiment=None, assume=None, options=None):
             g_ = math.log(v0)
             r_ = minimize_scalar(c, bounds=(g_ - step, g_ + step), method="bounded",
                                  options={"xatol": SIGMA1_XATOL})
-            return math.exp(r_.x) if np.isfinite(r_.fun) else None
+            return (math.exp(r_.x), float(r_.fun)) if np.isfinite(r_.fun) else None
 
         g0 = math.log(grid[int(np.argmin(cost))])
         g, r, left, right = search(g0)  # at the pools' rise (scale 1)
@@ -968,6 +1020,17 @@ def identify(paths, experiment=None, assume=None, options=None):
                         vs, fs, g = math.exp(g_v), f_v, g_v
                         prof = neighbours(vs)
             left, right = prof[0][2], prof[2][2]
+        diag = {"shoot_vs": grid, "shoot_cost": cost, "shoot_exact": dict(exact)}
+        damp = (1.0 / damping.factor, damping.factor)
+        moved = None  # the slips' minimum with sigma1 x/÷ damping.factor: (vs, error) each
+        if kind == "open" and fs and np.isfinite(c_min) and "sigma1" not in assume \
+                and plant.get("sigma1", 0.0) > 0 and lg_lo < g < lg_hi:
+            # open loop the slips see the bristle damping (trial 18: zeta 0.4, vs -25 % at
+            # the rule's, -4 % at the truth): their error there decides whether the
+            # identification is run again at another sigma1 (fit_damping)
+            moved = [vs_at_sigma1(vs, f) for f in damp]
+            diag["slip_error"] = c_min
+            diag["sigma1_probe"] = {f: m for f, m in zip(damp, moved, strict=True) if m}
         where = ", ".join(dict.fromkeys(e.path for e, *_ in getattr(wins, "items", [])))
         where = where or r3[0].path
         how = ("closed loop, multiple shooting, " + ("encoder position error, best "
@@ -981,7 +1044,6 @@ def identify(paths, experiment=None, assume=None, options=None):
                f"states re-simulated ({how}), Fs from the ramps' "
                f"breakaway moments for each vs; slip error {c_min:.3g} at the minimum, "
                f"{min(left, right):.3g} at vs x/÷ {SHOOT_STEP:g}")
-        diag = {"shoot_vs": grid, "shoot_cost": cost, "shoot_exact": dict(exact)}
         inside = lg_lo < g < lg_hi
         if kind == "closed":
             sharp = np.isfinite(c_min) and c_min < SHOOT_CONTRAST * min(left, right)
@@ -1049,12 +1111,13 @@ def identify(paths, experiment=None, assume=None, options=None):
         if se is not None and "sigma1" not in assume:
             # sigma1 is the damping rule's (zeta 1), not identified: the slips' minimum
             # moves with it (trial 18: zeta 0.4, vs -25 % at the rule, -4 % at the truth)
-            moved = [vs_at_sigma1(vs, f) for f in (1.0 / SIGMA1_FACTOR, SIGMA1_FACTOR)]
+            if moved is None:
+                moved = [vs_at_sigma1(vs, f) for f in damp]
             if all(moved):
-                spread = max(abs(m - vs) for m in moved)
-                src += (f"; with sigma1 (the damping rule's, not identified) x/÷ "
-                        f"{SIGMA1_FACTOR:g} the minimum moves to {moved[0]:.3g} / "
-                        f"{moved[1]:.3g} rad/s, in its standard error")
+                spread = max(abs(m[0] - vs) for m in moved)
+                src += (f"; with sigma1 ({damping_words()}) x/÷ "
+                        f"{damping.factor:.3g} the minimum moves to {moved[0][0]:.3g} / "
+                        f"{moved[1][0]:.3g} rad/s, in its standard error")
                 se = math.hypot(float(se), spread)
         level = between_levels(wins, at(vs, fs)) if kind == "open" else None
         if kind == "open":
@@ -1091,7 +1154,7 @@ def identify(paths, experiment=None, assume=None, options=None):
                 fs_step(fs, extra, "at the step-3 vs", vs, plant, level))
 
     def sigma1_spread(vs, plant, fs):
-        """How far the matched Fs moves with sigma1 x/÷ ``SIGMA1_FACTOR`` (per direction).
+        """How far the matched Fs moves with sigma1 x/÷ ``damping.factor`` (per direction).
 
         sigma1 is the damping rule's (zeta = 1), not identified; the bristles' damping
         sets how far a ramp creeps before it breaks away, so the Fs matched to the
@@ -1103,15 +1166,15 @@ def identify(paths, experiment=None, assume=None, options=None):
         if "sigma1" in assume or not fs:
             return [0.0] * n_dir, ""
         got = []
-        for f in (1.0 / SIGMA1_FACTOR, SIGMA1_FACTOR):
+        for f in (1.0 / damping.factor, damping.factor):
             q = dict(plant)
             q["sigma1"] = plant["sigma1"] * f
             m = fs_matched_at(vs, q)
             if m:
                 got.append(m)
         out = [max([abs(g[i] - fs[i]) for g in got] + [0.0]) for i in range(n_dir)]
-        return out, (f"; with sigma1 (the damping rule's, not identified) x/÷ "
-                     f"{SIGMA1_FACTOR:g} Fs moves by up to " + _per_direction(out, fs)
+        return out, (f"; with sigma1 ({damping_words()}) x/÷ "
+                     f"{damping.factor:.3g} Fs moves by up to " + _per_direction(out, fs)
                      + ", in its standard error")
 
     def fs_step(fs, extra, at_what, vs, plant, level, caveat=""):
@@ -1228,7 +1291,7 @@ def identify(paths, experiment=None, assume=None, options=None):
         s0 = bristle_stiffness()
         p = dict(result.plant())
         p.setdefault("sigma0", s0)
-        p.setdefault("sigma1", max(damping_sigma1(s0), 0.0))
+        p.setdefault("sigma1", sigma1_of(s0))
         vs, history = target, []
         h_at = {}  # vs -> step 3 on the simulated experiment (None: no steady sliding)
 
@@ -1391,7 +1454,11 @@ def identify(paths, experiment=None, assume=None, options=None):
     if have2 and "vs" in result.assumed and bristle_stiffness():
         keep(with_model_error(run2_matched()))
     peak_caveat(result, bristle_stiffness() is not None)
-    if val("sigma0") is not None and val("J") is not None and "sigma1" not in assume:
+    if damping.sigma1 is not None and "sigma1" not in assume:
+        result.estimates["sigma1"] = steps.Estimate(
+            "sigma1", damping.sigma1, None, "N m s/rad",
+            "the open-loop slips' error, lowest at this bristle damping (fit_damping)")
+    elif val("sigma0") is not None and val("J") is not None and "sigma1" not in assume:
         s1 = damping_sigma1(val("sigma0"))
         how = "assumed sigma0" if "sigma0" in assume else "identified sigma0"
         result.estimates["sigma1"] = steps.Estimate(
@@ -1411,10 +1478,92 @@ def identify(paths, experiment=None, assume=None, options=None):
         result.warnings.append(
             "passivity check failed: " + result.checks["passivity_condition"] + " (a sufficient "
             "condition only: the thesis's own Table 3-1 plant fails it too; sigma1 is "
-            + ("assumed)" if "sigma1" in assume else "the damping rule's, not identified)"))
-    result.fit = validate(result, exps)
-    result.warnings.extend(fit_warnings(result.fit))
+            + ("assumed)" if "sigma1" in assume else
+               "the damping rule's, not identified)" if damping.sigma1 is None else
+               "from the slips' error)"))
     return result
+
+
+def slip_error(result):
+    """Step 3's open-loop slip error at its minimum and its damping probes, or ``(None, {})``.
+
+    The probes map a factor on the pass's sigma1 to ``(vs, error)``: the slips' minimum
+    near vs with sigma1 times that factor (Fs matched again at each vs).
+    """
+    s3 = next((s for s in result.steps if s.step == 3 and s.diagnostics), None)
+    if s3 is None or s3.diagnostics.get("slip_error") is None:
+        return None, {}
+    return s3.diagnostics["slip_error"], dict(s3.diagnostics.get("sigma1_probe") or {})
+
+
+def fit_damping(first, run_pass, zeta=1.0):
+    """The bristle damping from the open-loop slips: the passes run again at a better sigma1.
+
+    sigma1 is not identifiable directly (the damping rule's, zeta 1, by default), but the
+    slips' timing depends on it (trial 18's A, zeta 0.4: vs -25 % at the rule's, -4 % at
+    the truth; ``DEV_A`` at zeta 0.4: vs not identified at the rule's, -1 % at the truth).
+    Where the slips' error at the minimum with sigma1 x/÷ ``SIGMA1_FACTOR`` (step 3's
+    probes) is ``DAMPING_GAIN`` below the error at the rule's, the identification is run
+    again at that sigma1 (a whole pass, so Fs, vs and the Fc scale are found at it, as
+    ``--assume sigma1`` would), then probed x/÷ ``SIGMA1_FINE`` and walked on while each new
+    pass's slip error falls by ``DAMPING_GAIN``; at most ``DAMPING_PASSES`` passes more,
+    within ``DAMPING_RANGE`` x the rule's. The kept pass's sigma1 is reported as from the
+    slips (no standard error: it is located to within the ladder's step, which its vs and
+    Fs standard errors carry). Where no probe is lower the first pass stands.
+
+    Parameters
+    ----------
+    first : IdentifyResult
+        The pass at the damping rule's sigma1.
+    run_pass : callable
+        ``run_pass(Damping) -> IdentifyResult``.
+    zeta : float
+        The damping rule's zeta (for the source).
+
+    Returns
+    -------
+    IdentifyResult
+        The kept pass.
+    """
+    c, probe = slip_error(first)
+    rule_est = first.estimates.get("sigma1")
+    if c is None or not probe or rule_est is None or not rule_est.value or rule_est.value <= 0:
+        return first
+    rule = rule_est.value
+    best, f_best = first, 1.0
+    passes = {1.0: c}  # factor on the rule's sigma1 -> the slip error of a whole pass there
+    probes = {f: err for f, (_vs, err) in probe.items()}  # ... of step 3's probes
+    for _ in range(DAMPING_PASSES):
+        k = min(probe, key=lambda q: probe[q][1])
+        f_new = f_best * k
+        if not probe[k][1] < (1.0 - DAMPING_GAIN) * c \
+                or not DAMPING_RANGE[0] * 0.999 <= f_new <= DAMPING_RANGE[1] * 1.001 \
+                or any(math.isclose(f_new, t) for t in passes):
+            break
+        got = run_pass(Damping(rule * f_new, SIGMA1_FINE))
+        c_new, probe_new = slip_error(got)
+        passes[f_new] = math.inf if c_new is None else c_new
+        if c_new is None or not c_new < (1.0 - DAMPING_GAIN) * c:
+            break
+        best, f_best, c, probe = got, f_new, c_new, probe_new
+        probes.update({f_best * f: err for f, (_vs, err) in probe.items()})
+    ladder = ", ".join(f"{f:.3g} x: {passes[f]:.3g}" if f in passes else
+                       f"{f:.3g} x: {probes[f]:.3g} (probe)"
+                       for f in sorted(set(passes) | set(probes)))
+    text = (f"the open-loop slips' error with sigma1 at multiples of the damping rule's "
+            f"{rule:.3g} N m s/rad (zeta {zeta:g}): {ladder}")
+    if best is first:
+        if len(passes) > 1:  # a pass was run and not kept
+            first.notes.append(f"sigma1: the damping rule's kept; {text}")
+        return first
+    est = best.estimates.get("sigma1")
+    if est is not None:
+        est.source = (f"{text}; lowest at {f_best:.3g} x, where vs and Fs were found "
+                      f"(their standard errors carry sigma1 x/÷ {SIGMA1_FINE:.3g})")
+    best.notes.append(f"sigma1 {rule * f_best:.3g} N m s/rad from the slips ({f_best:.3g} x "
+                      f"the damping rule's; slip error {c:.3g}, {passes[1.0]:.3g} at the "
+                      f"rule's)")
+    return best
 
 
 POOR_FIT = 1.0  # [fit]: an NRMSE above this (the error exceeds the logged motion) is warned

@@ -26,17 +26,19 @@ def parse_assumptions(items):
 
 
 def run_identify(logs, out, report_path=None, experiment=None, assumptions=(), v_min=0.5,
-                 forgetting=1.0, zeta=1.0, force=False, command=""):
+                 forgetting=1.0, zeta=None, force=False, command=""):
     """Identify from ``logs``; write the parameter file (and the report); return the result."""
     for p in (out, report_path):
         if p:
             logmod.check_output(p, force)
     if not 0.0 < forgetting <= 1.0:
         raise UsageError("--forgetting must be in (0, 1]")
-    if v_min <= 0 or zeta <= 0:
+    if v_min <= 0 or (zeta is not None and zeta <= 0):
         raise UsageError("--v-min and --zeta must be > 0")
+    # a stated zeta is the damping; without one, zeta 1 where the slips cannot tell
     result = identify([Path(p) for p in logs], experiment, parse_assumptions(assumptions),
-                      Options(v_min=v_min, forgetting=forgetting, zeta=zeta))
+                      Options(v_min=v_min, forgetting=forgetting,
+                              zeta=1.0 if zeta is None else zeta, fit_damping=zeta is None))
     failed = [s for s in result.steps if s.status == "failed"]
     if failed:  # a given log that a step cannot use is bad input; skipped steps are not
         raise DataError(f"step {failed[0].step}: {failed[0].message}")
