@@ -22,7 +22,7 @@ import pytest
 from fcls_cli import log as logmod
 from fcls_cli.config import ConfigBuilder
 from fcls_cli.errors import DataError
-from fcls_cli.metrics import MetricOptions, bootstrap_ratio_ci, run_metrics
+from fcls_cli.metrics import MetricOptions, bootstrap_ratio_ci, evaluated_values, run_metrics
 from fcls_cli.report import data
 
 RATE = 1000.0
@@ -48,31 +48,28 @@ def planted(seed, scale, n=11):
     return scale * np.random.default_rng(seed).uniform(0.8, 1.2, n)
 
 
-def make_log(path, bumps, *, compensator="none", label=None, cfg=None, u_scale=0.5,
-             traces=None, events=(), attrs=None, true_factor=None, duration=DURATION,
-             amplitude=AMPLITUDE):
-    """Write a log whose error after reversal k (at t = k s) peaks at ``bumps[k-1]``.
-
-    ``e = v_ref - v_m = d b_k (s/RISE) exp(1 - s/RISE)`` for ``s = t - k >= 0`` (``d``
-    the reversal's direction: + where v_ref turns positive), so the largest ``|e|``
-    in the window is ``b_k`` at ``s = RISE`` (a sample). ``true_factor``: the true
-    velocity's error is that fraction of the measured one (else no ``v``).
-    """
+def build_log(bumps, *, compensator="none", label=None, cfg=None, u_scale=0.5,
+              traces=None, events=(), attrs=None, true_factor=None, duration=DURATION,
+              amplitude=AMPLITUDE, t0=0.0, lag=0.0, analysis=None, name="log.h5"):
+    """The log :func:`make_log` writes, in memory. ``t0``: the first sample's time (the
+    reference and the bumps start there); ``lag``: the reference (and the bumps) are
+    that much later, so that its reversals fall at ``t0 + k + lag``."""
     n = int(round(duration * RATE))
-    t = np.arange(n) / RATE
-    v_ref = amplitude * np.sin(OMEGA * t)
+    t = t0 + np.arange(n) / RATE
+    tau = t - t0 - lag
+    v_ref = amplitude * np.sin(OMEGA * tau)
     e = np.zeros(n)
     for k, b in enumerate(bumps, start=1):
         d = 1.0 if k % 2 == 0 else -1.0  # sin(pi t) turns negative at odd t
-        s = t - k
+        s = tau - k
         on = (s >= 0) & (s < 0.9)
         e[on] += d * b * (s[on] / RISE) * np.exp(1.0 - s[on] / RISE)
     v_m = v_ref - e
     cfg = dict(cfg or base_config())
     cfg["compensator"] = {"name": compensator}
-    signals = {"t": t, "v_ref": v_ref, "x_ref": -AMPLITUDE / OMEGA * np.cos(OMEGA * t),
-               "a_ref": AMPLITUDE * OMEGA * np.cos(OMEGA * t), "v_m": v_m,
-               "x_m": np.cumsum(v_m) / RATE, "u": u_scale * np.sin(OMEGA * t),
+    signals = {"t": t, "v_ref": v_ref, "x_ref": -AMPLITUDE / OMEGA * np.cos(OMEGA * tau),
+               "a_ref": AMPLITUDE * OMEGA * np.cos(OMEGA * tau), "v_m": v_m,
+               "x_m": np.cumsum(v_m) / RATE, "u": u_scale * np.sin(OMEGA * tau),
                "u_comp": 0.1 * u_scale * np.sign(v_ref)}
     signals["u_fb"] = signals["u"] - signals["u_comp"]
     units = {"t": "s", "v_ref": "rad/s", "x_ref": "rad", "a_ref": "rad/s^2", "v_m": "rad/s",
@@ -81,13 +78,27 @@ def make_log(path, bumps, *, compensator="none", label=None, cfg=None, u_scale=0
         signals["v"] = v_ref - true_factor * e
         units["v"] = "rad/s"
     att = {"source": "simulation", "sample_rate_hz": RATE, "compensator": compensator,
-           "title": f"test log {path.name}", "config": logmod.encode_config(cfg)}
+           "title": f"test log {name}", "config": logmod.encode_config(cfg)}
     if label:
         att["label"] = label
     att.update(attrs or {})
     tr = {k: np.asarray(v, float) for k, v in (traces or {}).items()}
-    log = logmod.Log(attrs=att, signals=signals, units=units, traces=tr,
-                     trace_units=dict.fromkeys(tr, "V"), events=list(events), config=cfg)
+    an = {k: np.asarray(v, float) for k, v in (analysis or {}).items()}
+    return logmod.Log(attrs=att, signals=signals, units=units, traces=tr,
+                      trace_units=dict.fromkeys(tr, "V"), events=list(events), config=cfg,
+                      analysis=an, analysis_units=dict.fromkeys(an, "1"))
+
+
+def make_log(path, bumps, **kw):
+    """Write a log whose error after reversal k (at t = k s) peaks at ``bumps[k-1]``.
+
+    ``e = v_ref - v_m = d b_k (s/RISE) exp(1 - s/RISE)`` for ``s = t - k >= 0`` (``d``
+    the reversal's direction: + where v_ref turns positive), so the largest ``|e|``
+    in the window is ``b_k`` at ``s = RISE`` (a sample). ``true_factor``: the true
+    velocity's error is that fraction of the measured one (else no ``v``). The keywords
+    are :func:`build_log`'s.
+    """
+    log = build_log(bumps, name=path.name, **kw)
     log.to_hdf5(path, created_utc="2026-01-01T00:00:00+00:00")
     return path
 
@@ -122,8 +133,11 @@ def logs(tmp_path_factory):
     return d, paths
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def report(logs):
+    # function-scoped on purpose: ``make mutation`` credits a mutated function only to the
+    # tests that call it, and a module-scoped report would be built (and so credited) in
+    # the first test that asks for it only (0.15 s a test)
     d, p = logs
     return data.build_report([p["none"], p["coulomb"], p["lugre1"]], command="fcls report x",
                              generated_utc="2026-01-01T00:00:00+00:00")
@@ -1096,3 +1110,383 @@ def test_zoom_on_the_baselines_last_evaluated_reversal():
     sc3 = SimpleNamespace(entries=[d], zoom_reversal=None)
     data._choose_zoom(sc3, "absent")  # the first run stands in; nothing evaluated
     assert sc3.zoom_reversal is None and d.plot.windows == {1.0: ("t1.0", "rd", "md")}
+
+
+# --- log_health and entry_from_log on logs made in memory, every argument by hand ----------
+
+CURVE = [10.0, 8.0, 6.0, 5.0, 4.0, 3.0, 2.5, 2.0, 1.8, 1.7, 1.9, 2.4, 3.0, 3.9, 5.0, 6.5]
+
+
+def rich_log(cfg=None, training=None, curve=CURVE, t0=0.25, attrs=None, **kw):
+    """A learning run's log: reversals at ``t0 + k`` (t0 > 0: the time axis does not
+    start at 0), an estimate that rises 5 % of its start per second, a training curve
+    and a training record; the sine generator's period is 2 s."""
+    an = {} if curve is None else {"train_period_bump": curve}
+    attrs = dict(attrs or {}, **({} if training is None else {"training": json.dumps(training)}))
+    n = int(round(kw.get("duration", DURATION) * RATE))
+    return build_log(BASE, cfg=cfg, t0=t0, true_factor=0.5, analysis=an, attrs=attrs,
+                     traces={"theta1": 1.0 + 0.05 * np.arange(n) / RATE}, **kw)
+
+
+def test_log_health_hands_run_health_the_logs_own_arguments():
+    """log_health's checks are run_health's of the log's signals and traces, the
+    [controller], the evaluated part from t0 + warm-up x the planned duration, the
+    training curve up to the early stop's curve index, the generator's period, the
+    [disturbances], the planned duration, the evaluated reversals' times and bumps and
+    the training record, each given here by hand."""
+    from fcls_cli.health import HealthThresholds, run_health
+
+    cfg = base_config(disturbances__drift="ramp", disturbances__drift_amount=0.3)
+    training = {"train_periods": 20, "early_stop": {"curve_index": 12},
+                "training_events": [{"t": 7.3, "reason": "v_limit"}]}
+    log = rich_log(cfg, training)
+    health, rm, got = data.log_health(log)
+    assert got == training
+    s = log.signals
+    want_rm = run_metrics(s["t"], s["v_ref"], s["v_m"], MetricOptions(), v_true=s["v"],
+                          a_ref=s["a_ref"], duration=12.0)
+    assert rm.to_dict() == want_rm.to_dict()
+    ev = [r for r in want_rm.reversals if not r.warmup]
+    assert [r.t for r in ev] == pytest.approx([6.25, 7.25, 8.25, 9.25, 10.25, 11.25])
+    want = run_health(s, log.traces, cfg["controller"], 0.25 + 0.5 * 12.0,
+                      np.asarray(CURVE[:13]), [], HealthThresholds(), period=2.0,
+                      disturbances=cfg["disturbances"], duration=12.0,
+                      reversals=([r.t for r in ev], [r.bump for r in ev]), training=training)
+    assert health == want
+    by = {c.name: c for c in health}
+    assert list(by) == ["training stopped", "saturation", "beyond_range", "estimate theta1",
+                        "growth theta1", "learning curve", "bump trend", "moved"]
+    # 7.3 s of 2 s periods: the 4th; the curve's first 13 values, smoothed over 5: it ends
+    # at median(1.9, 2.4, 3.0) = 2.4, its minimum median(2.5, 2, 1.8, 1.7, 1.9) = 1.9 at 9
+    assert by["training stopped"].text == ("training stopped at t = 7.300 s (period 4 of "
+                                           "20): v_limit")
+    assert by["learning curve"].value == pytest.approx(2.4 / 1.9, rel=1e-12)
+    assert by["learning curve"].text.endswith("(period 9) (limit 1.5 x)")
+    # the ramp's allowance over the 12 s planned: friction 1 + 0.3 t / 12 between the
+    # middles of the first and last whole periods (7.25, 11.25 s), rel. to the last
+    assert by["estimate theta1"].threshold == pytest.approx(
+        0.1 + 0.3 * 4.0 / 12.0 / (1.0 + 0.3 * 11.25 / 12.0), rel=1e-5)  # block middles
+    assert by["moved"].text.startswith("the stick moved: max |v| is")
+    with pytest.raises(DataError, match=r"^log: no signal 'v_m' \(needed for the reversal "
+                                        r"analysis\)$"):
+        del log.signals["v_m"]
+        data.log_health(log)
+
+
+@pytest.mark.parametrize("planned, length", [
+    (None, 11.999),  # no planned duration: t[-1] - t[0] of the samples
+    (0.0, 11.999),  # not a duration: the samples' as well
+    (0.5, 0.5),  # planned shorter than logged: the planned one
+    (12, 12.0),  # an int
+])
+def test_log_health_length_is_the_planned_duration_else_the_samples(planned, length):
+    """The warm-up's end and the drift's time scale come from the planned duration
+    ([run] duration > 0), else from the first to the last sample (which here do not
+    start at 0); a training record without an early stop keeps the whole curve."""
+    from fcls_cli.health import HealthThresholds, run_health
+
+    cfg = base_config(disturbances__drift="ramp", disturbances__drift_amount=0.3)
+    if planned is None:
+        del cfg["run"]["duration"]
+    else:
+        cfg["run"]["duration"] = planned
+    training = {"train_periods": 16, "early_stop": {"curve_index": None}}
+    log = rich_log(cfg, training)
+    health, rm, _ = data.log_health(log, MetricOptions(warmup=0.25), HealthThresholds(
+        trend=0.2))
+    s = log.signals
+    want_rm = run_metrics(s["t"], s["v_ref"], s["v_m"], MetricOptions(warmup=0.25),
+                          v_true=s["v"], a_ref=s["a_ref"],
+                          duration=None if length == 11.999 else length)
+    assert rm.to_dict() == want_rm.to_dict()
+    ev = [r for r in want_rm.reversals if not r.warmup]
+    want = run_health(s, log.traces, cfg["controller"], 0.25 + 0.25 * length,
+                      np.asarray(CURVE), [], HealthThresholds(trend=0.2), period=2.0,
+                      disturbances=cfg["disturbances"], duration=length,
+                      reversals=([r.t for r in ev], [r.bump for r in ev]), training=training)
+    assert health == want
+
+
+def test_entry_from_log_field_by_field(tmp_path):
+    """Every field of the RunEntry and its PlotData, from the log's own samples by hand:
+    a learning run (lfffc, labelled) whose time axis starts at 0.25 s and whose reversals
+    fall 0.5004 ms after a sample (at 0.25 + k + 0.0005004 s), so each zoom window's first
+    and last samples are known exactly: 100 samples before to 500 after."""
+    import hashlib
+
+    lag = 0.0005004
+    training = {"train_periods": 20, "early_stop": {"curve_index": 12}}
+    log = rich_log(None, training, compensator="lfffc", label="lfffc tuned", lag=lag,
+                   events=[{"t": 11.9, "reason": "v_limit"}],
+                   attrs={"title": "", "source": "rig"})
+    log.analysis.update(period_t=np.array([1.0, 3.0, 5.0]), period_bump=np.array([3.0, 2.0,
+                                                                                    1.0]))
+    log.analysis_units.update(period_t="s", period_bump="rad/s")
+    log.traces["z"] = np.zeros(12000)
+    log.trace_units["z"] = "1"
+    s = log.signals
+    j = int(np.argmin(np.abs(s["v_ref"][:500] - 4.0)))  # a sample at exactly NEAR_ZERO
+    s["v_m"][j] += 4.0 - s["v_ref"][j]
+    s["v_ref"][j] = 4.0
+    path = tmp_path / "run.h5"
+    log.to_hdf5(path, created_utc="2026-02-03T04:05:06+00:00")
+    opt = MetricOptions()
+    entry, (key, head), desc = data.entry_from_log(path, opt)
+    back = logmod.read_log(path)
+    s = back.signals
+    t, v_ref, v_m, uc = s["t"], s["v_ref"], s["v_m"], s["u_comp"]
+    assert (entry.label, entry.compensator, entry.family) == ("lfffc tuned", "lfffc",
+                                                              "learning")
+    assert entry.path == str(path) and entry.source == "rig"
+    assert entry.sha256 == hashlib.sha256(path.read_bytes()).hexdigest()
+    assert entry.title == "" and entry.created_utc == "2026-02-03T04:05:06+00:00"
+    assert entry.samples == 12000 and entry.duration == 12.0
+    assert entry.events == [{"t": 11.9, "reason": "v_limit"}] and entry.training == training
+    assert entry.config == back.config and entry.config["compensator"] == {"name": "lfffc"}
+    rm = run_metrics(t, v_ref, v_m, opt, v_true=s["v"], a_ref=s["a_ref"], duration=12.0)
+    assert entry.metrics == rm.to_dict()
+    assert entry.health == data.log_health(back, opt)[0] and entry.flagged
+    assert entry.estimates == [("theta1", 1.0 + 0.05 * 11999 / RATE, "V"), ("z", 0.0, "")]
+    assert (entry.corners, entry.cuts) == (0, 0)
+    assert (entry.replay_of, entry.assumed, entry.not_run) == (None, None, {})
+    assert entry.factor is None and entry.color == "#000000"
+    assert key == data.scenario_key(back) and np.array_equal(head, v_ref[:5000])
+    assert desc == data._describe(back)
+    p = entry.plot
+    e = v_ref - v_m
+    np.testing.assert_array_equal(p.env_t, t[::8])  # 12000 samples in 1500 bins of 8
+    np.testing.assert_array_equal(p.env_lo, e.reshape(1500, 8).min(axis=1))
+    np.testing.assert_array_equal(p.env_hi, e.reshape(1500, 8).max(axis=1))
+    np.testing.assert_array_equal(p.comp_v, v_ref[::3])  # 12000 // 4000
+    np.testing.assert_array_equal(p.comp_u, uc[::3])
+    near = np.array([i for i in range(12000) if abs(v_ref[i]) < 4.0])
+    assert j not in near and j - 1 in near
+    np.testing.assert_array_equal(p.near_v, v_ref[near])
+    np.testing.assert_array_equal(p.near_u, uc[near])
+    assert list(p.traces) == ["theta1", "z"]
+    tt, vv, unit = p.traces["theta1"]
+    np.testing.assert_array_equal(tt, t[::4])  # 12000 // 3000
+    np.testing.assert_array_equal(vv, back.traces["theta1"][::4])
+    assert unit == "V" and p.traces["z"][2] == ""
+    np.testing.assert_array_equal(p.period_t, [1.0, 3.0, 5.0])
+    np.testing.assert_array_equal(p.period_bump, [3.0, 2.0, 1.0])
+    np.testing.assert_array_equal(p.train_bump, CURVE)
+    revs = [r.t for r in rm.reversals]
+    assert revs == pytest.approx([0.25 + k + lag for k in range(1, 12)], abs=1e-9)
+    want = data.reversal_envelope(t, e, rm.reversals, opt)
+    assert set(p.rev_env) == {"+", "-"}
+    for d in "+-":
+        for a, b in zip(p.rev_env[d], want[d], strict=True):
+            np.testing.assert_array_equal(a, b)
+    # the last 8 reversals' windows, keyed by the time to the microsecond
+    assert list(p.windows) == [round(0.25 + k + 0.0005, 6) for k in range(4, 12)]
+    for k, r_t in zip(range(4, 12), revs[3:], strict=True):
+        wt, wr, wm = p.windows[round(0.25 + k + 0.0005, 6)]
+        i0, i1 = 1000 * k - 100, 1000 * k + 501
+        np.testing.assert_array_equal(wt, t[i0:i1] - r_t)
+        np.testing.assert_array_equal(wr, v_ref[i0:i1])
+        np.testing.assert_array_equal(wm, v_m[i0:i1])
+    assert p.zoom_t is None
+
+
+def replay_log(path, bumps, compensator, assumed, not_run, **kw):
+    """A replay of rig log rig.h5 on the plant of p.toml (config["replay"], parent)."""
+    cfg = base_config()
+    cfg["replay"] = {"parent": {"source": "rig", "path": "cfg.h5"},
+                     "params": {"path": "p.toml", "sha256": "cd"}, "assumed": assumed,
+                     "not_run": not_run}
+    return make_log(path, bumps, compensator=compensator, cfg=cfg,
+                    attrs={"parent": json.dumps({"path": "rig.h5", "sha256": "ab"})}, **kw)
+
+
+def test_build_report_field_by_field(tmp_path):
+    """build_report with every argument given: the inputs (path, sha256 of the bytes) in
+    the order given, the baseline sorted first, the factors and their intervals under
+    the options given (a seeded bootstrap, 90 %), a perfect run (bump 0: no factor), the
+    replays' lines once each, the runs not run that no log stands for, the thesis values
+    of the labels present, and the report's own fields."""
+    import hashlib
+
+    from fcls_cli import __version__
+
+    paths = [
+        replay_log(tmp_path / "c.h5", GOOD, "coulomb", {"sensors.tacho_noise": 0},
+                   {"lfffc": "other reason", "none": "x"}, true_factor=0.25),
+        replay_log(tmp_path / "n.h5", BASE, "none", {"controller.K": 0.005},
+                   {"lfffc": "no period", "fixed": "no model"}, true_factor=0.5),
+        make_log(tmp_path / "p.h5", 0.0 * BASE, compensator="lugre1"),
+    ]
+    opt = MetricOptions(level=0.9, resamples=200, seed=5)
+    th = data.HealthThresholds(saturation=0.2)
+    rep = data.build_report(paths, baseline="none", options=opt, title="T", command="c x",
+                            generated_utc="2026-05-06T07:08:09+00:00",
+                            thesis={"coulomb": 4.5, "absent": 1.0}, thresholds=th)
+    assert (rep.title, rep.command, rep.generated_utc) == ("T", "c x",
+                                                          "2026-05-06T07:08:09+00:00")
+    assert rep.version == __version__ and rep.options is opt and rep.thresholds is th
+    assert rep.inputs == [(str(p), hashlib.sha256(p.read_bytes()).hexdigest())
+                          for p in paths]
+    assert rep.notes == [] and len(rep.scenarios) == 1
+    sc = rep.scenarios[0]
+    # every run judged by the thresholds given
+    assert [[c.threshold for c in e.health if c.name == "saturation"]
+            for e in sc.entries] == [[0.2]] * 3
+    assert (sc.index, sc.baseline, sc.differs) == (1, "none", [])
+    assert sc.key == data.scenario_key(logmod.read_log(paths[0]))
+    assert [e.label for e in sc.entries] == ["none", "coulomb", "lugre1"]
+    base, good, perfect = sc.entries
+    # the runs in their sorted order (the baseline's first), each line once
+    assert sc.replays == [
+        "replay of rig log rig.h5 (sha256 ab) on the plant identified in p.toml (sha256 cd)",
+        "not stated by the rig log, assumed: controller.K = 0.005",
+        "not stated by the rig log, assumed: sensors ideal: tacho_noise"]
+    assert sc.not_run == {"lfffc": "no period", "fixed": "no model"}  # "none" has a log
+    # (the log's config has its keys sorted)
+    assert sc.notes == ["fixed not run: no model", "lfffc not run: no period"]
+    assert sc.thesis == {"coulomb": 4.5}
+    assert sc.has_true and sc.zoom_reversal == pytest.approx(11.0)
+    assert sc.window == {"pre": 0.1, "end_min": 0.5, "end_max": 0.5, "cut": 0, "n": 18}
+    assert rep.window == sc.window
+    b, g = evaluated_values(base.metrics), evaluated_values(good.metrics)
+    assert b == pytest.approx(list(evaluated(BASE)), rel=1e-12)
+    assert good.factor == np.median(b) / np.median(g)
+    assert good.factor_ci == bootstrap_ratio_ci(b, g, 0.9, 200, 5)
+    assert good.factor_ci != bootstrap_ratio_ci(b, g)  # the options' bootstrap, not the default
+    bt = evaluated_values(base.metrics, "bump_true")
+    gt = evaluated_values(good.metrics, "bump_true")
+    assert good.factor_true == np.median(bt) / np.median(gt)
+    assert good.factor_true_ci == bootstrap_ratio_ci(bt, gt, 0.9, 200, 5)
+    for d in "+-":
+        bd = evaluated_values(base.metrics, direction=d)
+        gd = evaluated_values(good.metrics, direction=d)
+        assert good.factor_dir[d] == (np.median(bd) / np.median(gd),
+                                      *bootstrap_ratio_ci(bd, gd, 0.9, 200, 5))
+    assert base.factor == 1.0 and base.factor_true == 1.0
+    assert perfect.stat("bump") == 0.0 and perfect.factor is None
+    assert perfect.factor_ci is None and perfect.factor_true is None
+    assert perfect.factor_dir == {} and perfect.factor_marks == []
+    assert [e.factor_marks for e in sc.entries] == [[], [], []]
+    assert sc.ranking == [
+        "lugre1 has the smallest median bump of the runs that passed the health checks, "
+        "better than every other (the 90 % interval of the ratio of median bumps lies above "
+        "1.05, the 5 % practical margin)"]
+
+
+def test_build_report_notes_a_run_without_windows_and_the_default_time(tmp_path,
+                                                                        monkeypatch):
+    """A run too short for any reversal window: blank metrics (said), no factor; no run
+    with a true velocity; the time is the clock's where none is given; a run with
+    exactly FEW_REVERSALS evaluated reversals is not said to be coarse."""
+    monkeypatch.setattr(logmod, "utc_now", lambda: "2030-01-01T00:00:00+00:00")
+    rep = data.build_report([make_log(tmp_path / "none.h5", BASE[:10], duration=11.0),
+                             make_log(tmp_path / "c.h5", GOOD[:1], compensator="coulomb",
+                                      duration=1.05),
+                             make_log(tmp_path / "l.h5", GOOD[:2], compensator="lugre1",
+                                      duration=3.0)])
+    assert rep.generated_utc == "2030-01-01T00:00:00+00:00"
+    assert rep.title == "Reversal-bump comparison" and rep.command == ""
+    assert rep.thresholds == data.HealthThresholds() and rep.options == MetricOptions()
+    sc = rep.scenarios[0]
+    base, short, one = sc.entries
+    # reversals 6 .. 10 s: after the warm-up of the 12 s planned, windows inside the 11 s
+    assert base.stat("bump", "n") == data.FEW_REVERSALS
+    assert short.stat("bump") is None and short.metrics["reversals"] == []
+    assert short.factor is None and short.factor_dir == {} and short.factor_true is None
+    # 1 and 2 s, both in the warm-up: the last one is evaluated all the same
+    assert one.stat("bump", "n") == 1
+    assert one.factor == pytest.approx(base.stat("bump") / GOOD[1], rel=1e-12)
+    assert base.factor == 1.0 and not sc.has_true
+    assert sc.notes == [
+        "fewer than 5 evaluated reversals (lugre1: 1): their intervals rest on so few values "
+        "that they are coarse (each end is one of the few bumps); run longer to narrow them",
+        "some runs have no complete reversal window: their metrics are blank"]
+    assert sc.ranking and sc.thesis == {}
+    assert sc.window == {"pre": 0.1, "end_min": 0.5, "end_max": 0.5, "cut": 0, "n": 6}
+
+
+def test_a_flagged_baseline_note_in_full_and_marks_after_a_run_without_factors(tmp_path):
+    """The flagged baseline's note lists every reason it failed, "; " between them; a run
+    without any factor (no complete window) leaves the marks of the runs after it as
+    they are; a scenario of one flagged run names no best run without saying so, one
+    whose only healthy run has no evaluated reversal says so."""
+    sat = make_log(tmp_path / "none.h5", BASE, u_scale=100.0)  # saturates, u_comp beyond
+    rep = data.build_report([sat, make_log(tmp_path / "c.h5", GOOD[:1], compensator="coulomb",
+                                           duration=1.05),
+                             make_log(tmp_path / "l.h5", GOOD, compensator="lugre1")])
+    sc = rep.scenarios[0]
+    base, short, good = sc.entries
+    assert len(base.flags) == 2 and sc.baseline_flags == base.flags
+    assert sc.notes[0] == (f"the baseline run none is flagged ({base.flags[0]}; "
+                           f"{base.flags[1]}): every factor compares with a run that is no "
+                           "result and is marked [baseline flagged]")
+    assert short.factor_marks == [] and good.factor_marks == ["baseline flagged"]
+    assert base.factor_marks == ["flagged"]
+    alone = data.build_report([sat]).scenarios[0]
+    assert alone.ranking == [] and not any("no compensator is called best" in n
+                                           for n in alone.notes)
+    pair = data.build_report([sat, make_log(tmp_path / "c.h5", GOOD[:1],
+                                            compensator="coulomb", duration=1.05)])
+    assert ("every run is flagged or has no evaluated reversal: no compensator is called "
+            "best") in pair.scenarios[0].notes
+
+
+def test_entry_from_log_with_the_options_and_thresholds_given(tmp_path):
+    """entry_from_log judges the run by the options and thresholds given; counts the
+    evaluated reversals whose window was cut at a corner (not the warm-up's); names an
+    unknown compensator's family "?"; and a window that starts at the first sample
+    (a reversal 0.1005 s after it, pre = 0.1 s) keeps that sample."""
+    cfg = base_config(run__duration=8)
+    log = rich_log(cfg, None, compensator="custom", lag=0.1005, duration=8.0)
+    s = log.signals
+    for k in (2, 5, 6):  # a jump of a_ref 0.3 s after these reversals: their windows cut
+        s["a_ref"][s["t"] >= 0.25 + 0.1005 + k + 0.3] += 60.0
+    path = tmp_path / "custom.h5"
+    log.to_hdf5(path, created_utc="2026-01-01T00:00:00+00:00")
+    opt = MetricOptions(post=0.4)
+    th = data.HealthThresholds(trend=0.01)
+    entry, _, _ = data.entry_from_log(path, opt, th)
+    back = logmod.read_log(path)
+    s = back.signals
+    rm = run_metrics(s["t"], s["v_ref"], s["v_m"], opt, v_true=s["v"], a_ref=s["a_ref"],
+                     duration=8.0)
+    assert entry.metrics == rm.to_dict()
+    # reversals at 0.3505 + k, k = 0 .. 7; the evaluated ones from 0.25 + 4 s: k = 4 .. 7
+    assert [r.t for r in rm.reversals] == pytest.approx([0.3505 + k for k in range(8)],
+                                                        abs=1e-9)
+    assert [r.cut for r in rm.reversals] == [k in (2, 5, 6) for k in range(8)]
+    assert (entry.cuts, entry.corners) == (2, 0)
+    assert entry.health == data.log_health(back, opt, th)[0]
+    assert entry.health != data.log_health(back, opt)[0]
+    assert (entry.label, entry.compensator, entry.family) == ("custom", "custom", "?")
+    first = entry.plot.windows[0.3505]  # 8 reversals: every one is a zoom candidate
+    assert len(entry.plot.windows) == 8
+    np.testing.assert_array_equal(first[0], s["t"][0:501] - rm.reversals[0].t)
+    np.testing.assert_array_equal(first[1], s["v_ref"][0:501])
+
+
+def test_log_health_period_from_the_reversals_and_the_controller_limits(tmp_path):
+    """A log whose reference is no generator's (a replay of a log) takes the period
+    from its reversals' spacing (2 s here); the controller's own limits (u_max = 3 V)
+    and a config without [controller] (the defaults) are run_health's."""
+    from fcls_cli.health import HealthThresholds, run_health
+
+    cfg = base_config(controller__u_max=3.0)
+    cfg["reference"] = {"name": "log", "path": "x.h5"}
+    log = rich_log(cfg, None)
+    health, rm, _ = data.log_health(log)
+    s = log.signals
+    times = [r.t for r in rm.reversals]
+    period = 2.0 * float(np.median(np.diff(times)))
+    assert period == pytest.approx(2.0, abs=1e-9)
+    ev = [r for r in rm.reversals if not r.warmup]
+    want = run_health(s, log.traces, cfg["controller"], 0.25 + 6.0, np.asarray(CURVE), [],
+                      HealthThresholds(), period=period, disturbances=cfg["disturbances"],
+                      duration=12.0, reversals=([r.t for r in ev], [r.bump for r in ev]))
+    assert health == want
+    assert "u_comp outside [-4.8, 3] V" in {c.name: c for c in health}["beyond_range"].text
+    del cfg["controller"]
+    bare = rich_log(cfg, None)
+    assert data.log_health(bare)[0] == run_health(
+        bare.signals, bare.traces, {}, 0.25 + 6.0, np.asarray(CURVE), [], HealthThresholds(),
+        period=period, disturbances=cfg["disturbances"], duration=12.0,
+        reversals=([r.t for r in ev], [r.bump for r in ev]))
