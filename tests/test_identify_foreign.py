@@ -346,6 +346,9 @@ def test_rig_like_stated_sensors(tmp_path):
     assert "pooled over 3 runs" in doc["source"]["J"]
     assert "J" in doc["holdout"]
     assert sorted(doc["fit"]) == sorted(logs)  # [fit] for every log, whatever its controller
+    # the set's sigma1 is the damping rule's: no damping probe is lower, the rule stands
+    assert doc["source"]["sigma1"].startswith("damping rule"), doc["source"]["sigma1"]
+    assert "sigma1 (the damping rule's, not identified) x/÷ 2" in doc["source"]["vs"]
 
 
 @pytest.mark.slow

@@ -255,3 +255,30 @@ def test_vs_uncertainty_carries_the_unknown_bristle_damping(tmp_path):
         in doc["source"]["vs"]
     assert abs(vs / t.vs - 1) <= 2.0 * se / t.vs, (vs, se)  # measured 0.49 se
     assert se / vs < 0.5, se  # measured 0.32 of the value
+
+
+@pytest.mark.slow
+def test_the_bristle_damping_from_the_slips(tmp_path):
+    """``DEV_A`` with light bristle damping (zeta 0.4, sigma1 0.0231; the rule's 0.0576 is
+    +149 %), seed 11, 5 runs of each experiment, sensors stated. At the rule's sigma1 the
+    slips did not single out vs (Fs matched at their best, se 148 %); their error with
+    sigma1 x 0.5 (a probe) is lower, so the identification runs again there and keeps it.
+
+    Measured (session 16, ``python -m tests.foreign_accuracy DEV_A --seed 11 --zeta 0.4``):
+    slip error 0.0359 at the rule's, 0.0152 at 0.5 x (the 0.354 x probe 0.0158, not 5 %
+    lower); sigma1 +24.7 %, vs -2.8 % (se 9.0 %), Fs_pos / Fs_neg -0.2 % / -0.1 % (se 1.7 %).
+    """
+    from tests import foreign_accuracy
+
+    doc, _, truth = foreign_accuracy.run("DEV_A", seed=11, directory=tmp_path, zeta=0.4)
+    src = doc["source"]["sigma1"]
+    assert "lowest at 0.5 x" in src, src
+    assert abs(doc["plant"]["sigma1"] / truth["sigma1"] - 1) < 0.35  # measured +24.7 %
+    vs, se = doc["plant"].get("vs"), doc["uncertainty"].get("vs")
+    assert vs is not None, doc["not_identified"].get("vs")
+    assert abs(vs / truth["vs"] - 1) < 0.10, vs  # measured -2.8 %; the issue's bound 25 %
+    assert abs(vs - truth["vs"]) <= 2.0 * se, (vs, se)  # measured 0.3 se
+    assert "x/÷ 1.41 the minimum moves to" in doc["source"]["vs"]
+    for key in ("Fs_pos", "Fs_neg"):  # measured -0.2 %, -0.1 %
+        assert abs(doc["plant"][key] / truth[key] - 1) < 0.02, (key, doc["plant"][key])
+        assert "Fs" not in doc.get("caveats", {})
