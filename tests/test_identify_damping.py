@@ -22,20 +22,25 @@ def landscape(best):
     return lambda f: 0.01 + 0.02 * math.log(f / best) ** 2
 
 
-def result_at(f, err, factor, sigma1_source="damping rule sigma1 = ..., zeta = 1"):
-    """A pass's result at ``f`` x the rule: step 3's slip error and its probes."""
+def result_at(f, err, factor, sigma1_source="damping rule sigma1 = ..., zeta = 1",
+              stand_in=False):
+    """A pass's result at ``f`` x the rule: step 3's slip error and its probes (with
+    ``stand_in`` sigma0 and so sigma1 are not identified)."""
     r = P.IdentifyResult()
-    r.estimates["sigma1"] = steps.Estimate("sigma1", RULE * f, None, "N m s/rad",
-                                           sigma1_source)
+    if stand_in:
+        r.not_identified["sigma1"] = "follows from sigma0 (damping rule), which is not ..."
+    else:
+        r.estimates["sigma1"] = steps.Estimate("sigma1", RULE * f, None, "N m s/rad",
+                                               sigma1_source)
     r.steps.append(steps.StepResult(3, "vs", "ran", diagnostics={
-        "slip_error": err(f),
+        "slip_error": err(f), "sigma1_base": RULE * f,
         "sigma1_probe": {1.0 / factor: (0.02, err(f / factor)),
                          factor: (0.02, err(f * factor))}}))
     return r
 
 
-def walk(best, pass_error=None):
-    """Run fit_damping on the landscape; returns (kept result, factors of the passes run)."""
+def walk(best, pass_error=None, stand_in=False):
+    """Run fit_damping on the landscape; returns (first, kept result, factors run)."""
     err = landscape(best)
     calls = []
 
@@ -43,9 +48,9 @@ def walk(best, pass_error=None):
         f = damping.sigma1 / RULE
         calls.append(round(f, 6))
         assert damping.factor == P.SIGMA1_FINE
-        return result_at(f, pass_error or err, damping.factor, "from the slips")
+        return result_at(f, pass_error or err, damping.factor, "from the slips", stand_in)
 
-    first = result_at(1.0, err, P.SIGMA1_FACTOR)
+    first = result_at(1.0, err, P.SIGMA1_FACTOR, stand_in=stand_in)
     return first, P.fit_damping(first, run_pass), calls
 
 
@@ -97,8 +102,19 @@ def test_the_walk_is_bounded_by_its_passes_and_its_range(monkeypatch):
     assert kept.estimates["sigma1"].value == pytest.approx(8.0 * RULE)
 
 
-@pytest.mark.parametrize("damage", ["no step 3", "no slip error", "no probes", "no sigma1",
-                                    "sigma1 zero"])
+def test_with_sigma0_a_stand_in_the_damping_is_a_stand_in_too():
+    # sigma0 not resolvable: the slips ran on step 4's bound and its rule's sigma1 (the
+    # base in step 3's diagnostics); the walk is the same, sigma1 stays not identified
+    _, kept, calls = walk(best=0.45, stand_in=True)
+    assert calls == [0.5]
+    assert "sigma1" not in kept.estimates
+    why = kept.not_identified["sigma1"]
+    assert why.startswith("follows from sigma0") and "lowest at 0.5 x" in why
+    assert kept.notes[-1].endswith("a stand-in: sigma0 is not identified")
+
+
+@pytest.mark.parametrize("damage", ["no step 3", "no slip error", "no probes", "no base",
+                                    "base zero"])
 def test_nothing_to_walk_on_returns_the_first_pass(damage):
     first = result_at(1.0, landscape(0.3), P.SIGMA1_FACTOR)
     if damage == "no step 3":
@@ -107,10 +123,10 @@ def test_nothing_to_walk_on_returns_the_first_pass(damage):
         first.steps[0].diagnostics.pop("slip_error")
     elif damage == "no probes":
         first.steps[0].diagnostics["sigma1_probe"] = {}
-    elif damage == "no sigma1":
-        first.estimates.pop("sigma1")
+    elif damage == "no base":
+        first.steps[0].diagnostics.pop("sigma1_base")
     else:
-        first.estimates["sigma1"].value = 0.0
+        first.steps[0].diagnostics["sigma1_base"] = 0.0
 
     def run_pass(damping):
         raise AssertionError("no pass may run")

@@ -1029,7 +1029,7 @@ def identify_pass(exps, inputs, notes, assume, opt, damping=Damping()):
             # the rule's, -4 % at the truth): their error there decides whether the
             # identification is run again at another sigma1 (fit_damping)
             moved = [vs_at_sigma1(vs, f) for f in damp]
-            diag["slip_error"] = c_min
+            diag["slip_error"], diag["sigma1_base"] = c_min, plant["sigma1"]
             diag["sigma1_probe"] = {f: m for f, m in zip(damp, moved, strict=True) if m}
         where = ", ".join(dict.fromkeys(e.path for e, *_ in getattr(wins, "items", [])))
         where = where or r3[0].path
@@ -1454,7 +1454,7 @@ def identify_pass(exps, inputs, notes, assume, opt, damping=Damping()):
     if have2 and "vs" in result.assumed and bristle_stiffness():
         keep(with_model_error(run2_matched()))
     peak_caveat(result, bristle_stiffness() is not None)
-    if damping.sigma1 is not None and "sigma1" not in assume:
+    if damping.sigma1 is not None and "sigma1" not in assume and val("sigma0") is not None:
         result.estimates["sigma1"] = steps.Estimate(
             "sigma1", damping.sigma1, None, "N m s/rad",
             "the open-loop slips' error, lowest at this bristle damping (fit_damping)")
@@ -1472,6 +1472,10 @@ def identify_pass(exps, inputs, notes, assume, opt, damping=Damping()):
     if "sigma1" in result.not_identified and "sigma0" in result.not_identified:
         result.not_identified["sigma1"] = "follows from sigma0 (damping rule), which is not " \
                                           "identified"
+        if damping.sigma1 is not None:  # the slips' stand-in (fit_damping adds the ladder)
+            result.not_identified["sigma1"] += (
+                f"; the simulations used {damping.sigma1:.3g} N m s/rad, where the slips' "
+                "error is lowest")
     result.steps.sort(key=lambda s: s.step)
     result.checks = checks(result.plant())
     if result.checks.get("passivity") is False:
@@ -1526,10 +1530,10 @@ def fit_damping(first, run_pass, zeta=1.0):
         The kept pass.
     """
     c, probe = slip_error(first)
-    rule_est = first.estimates.get("sigma1")
-    if c is None or not probe or rule_est is None or not rule_est.value or rule_est.value <= 0:
+    s3 = next((s for s in first.steps if s.step == 3 and s.diagnostics), None)
+    rule = s3.diagnostics.get("sigma1_base") if s3 is not None else None
+    if c is None or not probe or not rule or rule <= 0:
         return first
-    rule = rule_est.value
     best, f_best = first, 1.0
     passes = {1.0: c}  # factor on the rule's sigma1 -> the slip error of a whole pass there
     probes = {f: err for f, (_vs, err) in probe.items()}  # ... of step 3's probes
@@ -1557,12 +1561,16 @@ def fit_damping(first, run_pass, zeta=1.0):
             first.notes.append(f"sigma1: the damping rule's kept; {text}")
         return first
     est = best.estimates.get("sigma1")
+    where = (f"{text}; lowest at {f_best:.3g} x, where vs and Fs were found (their standard "
+             f"errors carry sigma1 x/÷ {SIGMA1_FINE:.3g})")
     if est is not None:
-        est.source = (f"{text}; lowest at {f_best:.3g} x, where vs and Fs were found "
-                      f"(their standard errors carry sigma1 x/÷ {SIGMA1_FINE:.3g})")
+        est.source = where
+    elif "sigma1" in best.not_identified:  # sigma0 a stand-in: so is this damping
+        best.not_identified["sigma1"] += f" ({where})"
     best.notes.append(f"sigma1 {rule * f_best:.3g} N m s/rad from the slips ({f_best:.3g} x "
                       f"the damping rule's; slip error {c:.3g}, {passes[1.0]:.3g} at the "
-                      f"rule's)")
+                      f"rule's)" + ("" if est is not None else
+                                    ", a stand-in: sigma0 is not identified"))
     return best
 
 
