@@ -496,8 +496,10 @@ def report(v, logs, out, json_path, csv_path, baseline, title, thesis, pre, post
         outputs.check_pattern_free(figures_dir, "scenario*-*.png", force, "a figure", logs)
         outputs.check_not_in_pattern([out, json_path, csv_path], figures_dir,
                                      "scenario*-*.png", "a figure of --figures")
+        given = click.get_current_context().get_parameter_source("baseline") \
+            != click.core.ParameterSource.DEFAULT
         rep = make_report(logs, out, json_path, csv_path, baseline, options, title, command,
-                          thesis, force, figures_dir=figures_dir)
+                          thesis, force, figures_dir=figures_dir, baseline_given=given)
     v.result(f"wrote {out}: {len(rep.inputs)} logs in {len(rep.scenarios)} scenario(s)")
     for sc in rep.scenarios:
         for e in sc.entries:

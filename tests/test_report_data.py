@@ -18,10 +18,12 @@ import zlib
 import h5py
 import numpy as np
 import pytest
+from click.testing import CliRunner
 
 from fcls_cli import log as logmod
+from fcls_cli.cli import main
 from fcls_cli.config import ConfigBuilder
-from fcls_cli.errors import DataError
+from fcls_cli.errors import DataError, UsageError
 from fcls_cli.metrics import MetricOptions, bootstrap_ratio_ci, evaluated_values, run_metrics
 from fcls_cli.report import data
 
@@ -398,6 +400,7 @@ def test_baseline_missing_and_several_scenarios(logs, tmp_path):
         assert sc.notes == ["baseline 'nosuch' is not among this scenario's logs: reduction "
                             "factors are omitted"]
         assert all(e.factor is None and e.factor_ci is None for e in sc.entries)
+
     desc = dict(s2.description)
     assert desc["plant"].endswith("; Fc_pos = 0.0022")
     assert desc["rig effects"] == "tacho_noise = 0.01"
@@ -405,6 +408,23 @@ def test_baseline_missing_and_several_scenarios(logs, tmp_path):
     moved = make_log(tmp_path / "moved.h5", BASE, amplitude=10.0)
     rep = data.build_report([p["none"], moved])
     assert [sc.differs for sc in rep.scenarios] == [[], ["reference: other v_ref samples"]]
+
+
+def test_a_named_baseline_that_no_log_has_is_a_usage_error(logs, tmp_path):
+    # a misspelt --baseline: exit 2 with the labels, not a report without factors; the
+    # default baseline ("none") missing is a report of compensators only (the note above)
+    d, p = logs
+    with pytest.raises(UsageError, match=r"^--baseline 'nosuch': no log has that label or "
+                                         r"compensator \(labels: none, coulomb\)$"):
+        data.build_report([p["none"], p["coulomb"]], baseline="nosuch", baseline_given=True)
+    rep = data.build_report([p["coulomb"]], baseline="coulomb", baseline_given=True)
+    assert rep.scenarios[0].entries[0].label == "coulomb"
+    rep = data.build_report([p["coulomb"]], baseline="none", baseline_given=False)
+    assert rep.scenarios[0].notes[0].startswith("baseline 'none' is not among")
+    r = CliRunner().invoke(main, ["report", str(p["none"]), "-o", str(tmp_path / "r.html"),
+                                  "--baseline", "nosuch"])
+    assert r.exit_code == 2 and "--baseline 'nosuch': no log has that label" in r.output
+    assert "Traceback" not in r.output and not (tmp_path / "r.html").exists()
 
 
 def test_baseline_by_compensator_name_and_sorted_first(logs, tmp_path):

@@ -17,7 +17,7 @@ from fcls_cli.metrics import MetricOptions
 
 def make_report(paths, out_html, json_path=None, csv_path=None, baseline="none",
                 options=None, title="", command="", thesis=None, force=False,
-                generated_utc=None, figures_dir=None):
+                generated_utc=None, figures_dir=None, baseline_given=False):
     """Build the report of ``paths`` and write the HTML (and JSON, CSV) atomically.
 
     Returns the :class:`fcls_cli.report.data.Report`.
@@ -32,7 +32,8 @@ def make_report(paths, out_html, json_path=None, csv_path=None, baseline="none",
     if thesis is not None and thesis not in TABLES:
         raise UsageError(f"--thesis {thesis!r}: choose one of {', '.join(TABLES)}")
     rep = data.build_report(paths, baseline, options, title, command, generated_utc,
-                            TABLES.get(thesis) if thesis else None)
+                            TABLES.get(thesis) if thesis else None,
+                            baseline_given=baseline_given)
     figures.draw(rep)
     texts = {Path(out_html): render.render(rep)}
     if json_path:

@@ -25,7 +25,7 @@ from fcls_cli import __version__, interrupt
 from fcls_cli import log as logmod
 from fcls_cli.compensators import COMPENSATORS
 from fcls_cli.config import SECTIONS
-from fcls_cli.errors import DataError
+from fcls_cli.errors import DataError, UsageError
 from fcls_cli.health import HealthThresholds, failures, run_health
 from fcls_cli.metrics import (
     MetricOptions,
@@ -590,7 +590,7 @@ def _unit(units):
 
 
 def build_report(paths, baseline="none", options=None, title="", command="",
-                 generated_utc=None, thesis=None, thresholds=None):
+                 generated_utc=None, thesis=None, thresholds=None, baseline_given=False):
     """Read every log, group them into scenarios and compute the comparisons.
 
     Parameters
@@ -606,6 +606,10 @@ def build_report(paths, baseline="none", options=None, title="", command="",
     generated_utc : str, optional
     thesis : dict, optional
         Label -> the thesis's result, shown next to the tool's.
+    thresholds : HealthThresholds, optional
+    baseline_given : bool
+        The baseline was named by the user: one that matches no run of any scenario is a
+        usage error (a misspelt label), not a report without factors.
     """
     options = options or MetricOptions()
     thresholds = thresholds or HealthThresholds()
@@ -622,6 +626,12 @@ def build_report(paths, baseline="none", options=None, title="", command="",
                 break
         else:
             groups.append((key, desc, [entry]))
+    every = [e for _k, _d, entries in groups for e in entries]
+    if baseline_given and every and not any(baseline in (e.label, e.compensator)
+                                            for e in every):
+        names = ", ".join(dict.fromkeys(e.label for e in every))
+        raise UsageError(f"--baseline {baseline!r}: no log has that label or compensator "
+                         f"(labels: {names})")
     scenarios = []
     for i, (key, desc, entries) in enumerate(groups, start=1):
         _assign_colors(entries)  # from the labels as given: the same in every report
