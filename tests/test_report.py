@@ -116,7 +116,10 @@ def test_cli_report_and_bad_input(logs, tmp_path):
     assert r.exit_code == 1 and "bad.h5: not an HDF5 file" in r.output
     assert not Path("x.html").exists() and not Path("x.json").exists()
     assert not list(Path(".").glob(".x.*"))  # no stray temporary file
-    r = cli("report", logs, "-o", "b.html", "--baseline", "nothing")
+    r = cli("report", logs, "-o", "b.html", "--baseline", "nothing")  # misspelt: no log has it
+    assert r.exit_code == 2 and "--baseline 'nothing': no log has that label" in r.output
+    assert r.output.count("\n") == 1 and not Path("b.html").exists()
+    r = cli("report", logs / "c_lugre1.h5", "-o", "b.html")  # the default baseline absent
     assert r.exit_code == 0 and "factor" not in r.output  # factors omitted, with a note
     assert "reduction factors are omitted" in Path("b.html").read_text()
     r = cli("report", logs, "-o", "ok.html")
