@@ -59,7 +59,10 @@ TRAIN_DRIFT = ("start", "same")
 # early stopping of learning compensators: where the training's learning curve (the
 # largest bump per period, running median of 5 periods: health.learning_upturn) ends
 # more than STOP_TOLERANCE times above its minimum, the weights of the minimum's period
-# are kept (the training is rerun to that period: the runs are deterministic)
+# are kept (the training is rerun to that period: the runs are deterministic) and the
+# network does not learn in the evaluation (its learning rate 0 there): learning on from
+# the kept weights repeats the training's divergence (a held-out lfffc on a triangle: the
+# curve 25.5 x its minimum, the evaluation's bump per period +54 % from the kept weights)
 STOP_TOLERANCE = 1.1
 # controller keys a rig log (or --set) must state: they define the loop being replayed
 PI_REQUIRED = ("K", "tau_I", "anti_windup", "u_min", "u_max")
@@ -622,6 +625,8 @@ def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
             interrupt.check()
             cfg, target = cfgs[v.label], targets[v.label]
             state, training, curve = trained.get(v.label, (None, {}, {}))
+            if isinstance(training.get("early_stop"), dict):
+                cfg = frozen(cfg)
             result = _replay_one(log, ref, v, cfg, state, curve, open_loop, progress)
             if v in learning and not np.any(result.signals["u_comp"] != 0.0):
                 del result
@@ -739,9 +744,17 @@ def _train(log, ref, variant, cfg, saved, train_periods, open_loop, train_drift=
                        f"than {STOP_TOLERANCE:g} x)")
             training["early_stop"] = {
                 "periods": best, "curve_index": index, "end_ratio": ratio,
-                "rule": f"{why}: {kept}"}
+                "rule": f"{why}: {kept}, not learning in the evaluation"}
     training.setdefault("train_periods", 0)
     return state, training, curve
+
+
+def frozen(cfg):
+    """``cfg`` with the learning compensator's learning off (``learning_rate = 0``): an
+    early-stopped network is evaluated with the weights kept, not learning on from them."""
+    out = copy.deepcopy(cfg)
+    out["compensator"]["learning_rate"] = 0.0
+    return out
 
 
 def _early_stop(curve, period, train_periods, stopped=False):
@@ -793,11 +806,18 @@ def training_summary(training):
     if isinstance(stop, dict):
         text += (f", early stopping: the weights after {stop['periods']} kept" if
                  stop.get("periods") else ", early stopping: the untrained network kept")
+        text += ", not learning in the evaluation"
     return text
 
 
 def _learned_nothing(state, training):
-    """Why a trained (or loaded) network is no compensator: its weights are all 0."""
+    """Why a trained (or loaded) network is no compensator: its weights are all 0, or
+    early stopping kept the untrained network (which does not learn in the evaluation)."""
+    stop = training.get("early_stop")
+    if isinstance(stop, dict) and not stop.get("periods") and not training.get("weights_from"):
+        return (f"early stopping kept the untrained network ({stop.get('rule', '')}), and an "
+                "early-stopped network does not learn in the evaluation: nothing to evaluate "
+                "(--no-early-stop trains to the end and learns on)")
     if not state or "weights" not in state:
         return None
     if np.any(np.asarray(state["weights"]) != 0.0):

@@ -1448,6 +1448,13 @@ def test_a_flagged_baseline_note_in_full_and_marks_after_a_run_without_factors(t
                                             compensator="coulomb", duration=1.05)])
     assert ("every run is flagged or has no evaluated reversal: no compensator is called "
             "best") in pair.scenarios[0].notes
+    # only the baseline healthy (the reviewer's S4): said too
+    healthy = make_log(tmp_path / "h.h5", BASE)
+    bad = make_log(tmp_path / "b.h5", GOOD, compensator="lugre1", u_scale=100.0)
+    one = data.build_report([healthy, bad]).scenarios[0]
+    assert one.ranking == [] and one.entries[1].flagged and not one.entries[0].flagged
+    assert ("only none passed the health checks with evaluated reversals: no compensator is "
+            "called best") in one.notes
 
 
 def test_entry_from_log_with_the_options_and_thresholds_given(tmp_path):

@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from fcls_cli import log as logmod
 from fcls_cli.cli import main
+from fcls_cli.errors import DataError
 from fcls_cli.health import HealthThresholds, bump_trend, run_health
 from fcls_cli.loop import simulate
 from fcls_cli.replay import _early_stop, compensate, parse_variant
@@ -26,15 +28,17 @@ S2 = ("run.duration=40", "reference.v_max=15", "reference.margin=2", "reference.
 
 @pytest.fixture(scope="module")
 def s2(tmp_path_factory):
-    """S2 replayed through lfffc at learning rates 0.5, 1 (early-stopped in training,
-    diverging in the evaluation) and 3 (training stopped by the safeguard), and fixed."""
+    """S2 replayed through lfffc at learning rates 0.5 and 1 (early-stopped in training)
+    and fixed; and at 3 without early stopping (training stopped by the safeguard)."""
     d = tmp_path_factory.mktemp("s2")
     cfg = make_config(*S2, preset="spreeuwers1999", reference="turnaround")
     cfg["seed"] = 3
     simulate(cfg).to_hdf5(d / "s2.h5", created_utc=STAMP)
     out = compensate(d / "s2.h5", d / "rep", [parse_variant(s) for s in (
-        "lr05=lfffc:learning_rate=0.5", "lr1=lfffc:learning_rate=1",
-        "lr3=lfffc:learning_rate=3", "fixed")], train_periods=30)
+        "lr05=lfffc:learning_rate=0.5", "lr1=lfffc:learning_rate=1", "fixed")],
+        train_periods=30)
+    out += compensate(d / "s2.h5", d / "rep3", [parse_variant("lr3=lfffc:learning_rate=3")],
+                      train_periods=30, early_stop=False)
     return d, {o.label: o for o in out}
 
 
@@ -63,26 +67,45 @@ def test_bump_trend_on_constructed_reversals():
     assert HealthThresholds().bump_trend == 0.4
 
 
-def test_learning_that_diverges_in_the_evaluation_is_flagged_and_never_best(s2, tmp_path):
-    """S2 lr05 and lr1 (reviewer's P1): early-stopped in training, they go on learning in
-    the evaluation and diverge there; both are flagged by the bump trend and kept out of
-    the "better" statement, which the healthy fixed run then makes alone."""
-    d, _ = s2
+def test_an_early_stopped_network_is_evaluated_without_learning(s2, tmp_path):
+    """S2 lr05 and lr1 (reviewer's P1): early-stopped in training (their learning curves
+    ended 1.35 and 5.2 x above the minimum). They used to go on learning in the evaluation
+    from the kept weights and diverge there (flagged by the bump trend; a held-out lfffc
+    on a triangle repeated its training's divergence, +54 % per period, under the trend's
+    limit). An early-stopped network is now evaluated with its learning off: the kept
+    weights are what is measured, and longer training cannot make the evaluation worse.
+
+    Measured (session 16): factors 2.89 and 2.70, bump trends +9.4 % and +8.8 %, fixed 2.90;
+    none is called better than another.
+    """
+    d, out = s2
+    for label, periods in (("lr05", 18), ("lr1", 8)):
+        stop = out[label].training["early_stop"]
+        assert stop["periods"] == periods, (label, stop)
+        log = logmod.read_log(d / "rep" / f"{label}.h5")
+        assert json.loads(log.attrs["config"])["compensator"]["learning_rate"] == 0.0
     rep = make_report([d / "rep"], tmp_path / "r.html", json_path=tmp_path / "r.json")
     (sc,) = rep.scenarios
     by = {e.label: e for e in sc.entries}
-    for label in ("lr05", "lr1"):
+    for label, factor in (("lr05", 2.89), ("lr1", 2.70)):
         trend = next(c for c in by[label].health if c.name == "bump trend")
-        assert trend.failed and trend.value > 0.5, (label, trend.text)
-        assert by[label].factor_marks == ["flagged"]
-    for label in ("none", "fixed"):  # neither adapts nor learns: not judged
-        assert not any(c.name == "bump trend" for c in by[label].health), label
-    assert not any("lr05" in r or "lr1" in r for r in sc.ranking), sc.ranking
-    html = (tmp_path / "r.html").read_text()
-    assert "bump trend over<br>the evaluation" in html and "Theil–Sen" in html
-    runs = {r["label"]: r for r in json.loads((tmp_path / "r.json").read_text())[
-        "scenarios"][0]["runs"]}
-    assert any(c["name"] == "bump trend" and c["failed"] for c in runs["lr1"]["health"])
+        assert not trend.failed and trend.value < 0.2, (label, trend.text)  # measured 0.09
+        assert not by[label].flagged and by[label].factor_marks == []
+        assert by[label].factor == pytest.approx(factor, rel=0.05), label
+    assert "indistinguishable from lr05, lr1" in sc.ranking[0], sc.ranking
+    assert "not learning in the evaluation" in (tmp_path / "r.html").read_text()
+
+
+def test_an_early_stop_to_the_untrained_network_is_not_run(s2):
+    """lr3 with early stopping: its training stops at the safeguard in period 6 and its
+    best period is the first, so the untrained network would be evaluated, without
+    learning: nothing to evaluate, said (exit 1 when asked for by name)."""
+    d, _ = s2
+    with pytest.raises(DataError, match=r"lr3 cannot run: early stopping kept the untrained "
+                                        r"network \(the training stopped at t = [0-9.]+ s "
+                                        r"\(period 6: safeguard"):
+        compensate(d / "s2.h5", d / "rep3es", [parse_variant("lr3=lfffc:learning_rate=3")],
+                   train_periods=30)
 
 
 # --- P2: a training stopped by the safeguard -------------------------------------------
@@ -101,11 +124,10 @@ def test_early_stop_may_fall_back_to_the_untrained_network():
 
 def test_a_training_stopped_by_the_safeguard_is_reported_and_flagged(s2, tmp_path):
     d, out = s2
-    lr3 = out["lr3"].training
+    lr3 = out["lr3"].training  # --no-early-stop: it learns on after the stop
     assert lr3["stopped"]["reason"].startswith("safeguard") and lr3["stopped"]["period"] >= 1
-    assert lr3["early_stop"]["periods"] == 0  # the untrained network was best
-    assert "untrained network (period 0) is kept" in lr3["early_stop"]["rule"]
-    rep = make_report([d / "rep"], tmp_path / "r.html")
+    assert "early_stop" not in lr3
+    rep = make_report([d / "rep3"], tmp_path / "r.html")
     by = {e.label: e for e in rep.scenarios[0].entries}
     stop = next(c for c in by["lr3"].health if c.name == "training stopped")
     assert stop.failed and f"(period {lr3['stopped']['period']} of 30)" in stop.text
@@ -113,7 +135,7 @@ def test_a_training_stopped_by_the_safeguard_is_reported_and_flagged(s2, tmp_pat
     t = f"{lr3['stopped']['t']:.3f}"
     assert f"training of 30 periods stopped at t = {t} s" in html
     assert "trained 30 periods" not in html.split("lr3")[1].split("</tr>")[0]
-    r = CliRunner().invoke(main, ["report", str(d / "rep"), "-o", str(tmp_path / "c.html")])
+    r = CliRunner().invoke(main, ["report", str(d / "rep3"), "-o", str(tmp_path / "c.html")])
     assert r.exit_code == 0, r.output
     assert f"training stopped at t = {t} s" in r.output
 

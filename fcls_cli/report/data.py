@@ -697,10 +697,13 @@ def build_report(paths, baseline="none", options=None, title="", command="",
                 e.factor_marks = (["flagged"] if e.flagged else []) + (
                     ["baseline flagged"] if base.flagged and e is not base else [])
         sc.ranking = rank(sc.healthy, options)
-        if len(entries) > 1 and not sc.ranking and not any(
-                e.stat("bump") is not None for e in sc.healthy):
+        judged = [e for e in sc.healthy if e.stat("bump") is not None and not e.diverged]
+        if len(entries) > 1 and not sc.ranking and not judged:
             sc.notes.append("every run is flagged or has no evaluated reversal: no "
                             "compensator is called best")
+        elif len(entries) > 1 and not sc.ranking and len(judged) == 1:
+            sc.notes.append(f"only {judged[0].label} passed the health checks with evaluated "
+                            "reversals: no compensator is called best")
         few = [f"{e.label}: {n}" for e in entries
                for n in [int(e.stat("bump", "n") or 0)] if 0 < n < FEW_REVERSALS]
         if few:
