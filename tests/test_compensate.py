@@ -107,9 +107,10 @@ def test_every_compensator_on_a_rig_like_run(rig_like_log, tmp_path):
     assert stopped["lugre4"]["t"] == pytest.approx(48.481, abs=1.0)
     _, fac = factors(out)
     # measured factors (seeded run): fixed 3.03, coulomb 1.70, lugre1 8.65, lugre4_robust 3.02,
-    # lfffc 4.93, lfffc2 5.31; bounds: measured -+ 5 % (was: coulomb and lfffc > 1.0)
+    # lfffc 4.03 (early-stopped at period 102, not learning in the evaluation: 4.93 when it
+    # learned on), lfffc2 5.31; bounds: measured -+ 5 % (was: coulomb and lfffc > 1.0)
     measured = {"fixed": 3.03, "coulomb": 1.70, "lugre1": 8.65, "lugre4_robust": 3.02,
-                "lfffc": 4.93, "lfffc2": 5.31}
+                "lfffc": 4.03, "lfffc2": 5.31}
     for name, value in measured.items():
         assert fac[name] == pytest.approx(value, rel=0.05), (name, fac[name])
 
