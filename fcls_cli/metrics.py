@@ -416,10 +416,15 @@ def _stats(values, options=None):
     out = {"median": float(np.median(a)), "min": float(a.min()), "max": float(a.max()),
            "q25": float(np.percentile(a, 25)), "q75": float(np.percentile(a, 75)),
            "n": int(len(a))}
-    if options is not None:
+    if options is not None and len(a) >= CI_MIN_VALUES:
         out["ci_lo"], out["ci_hi"] = bootstrap_median_ci(a, options.level, options.resamples,
                                                          options.seed)
+    elif options is not None:  # one value resampled is itself: no interval to give
+        out["ci_lo"] = out["ci_hi"] = None
     return out
+
+
+CI_MIN_VALUES = 2  # a median's (and a factor's) interval needs this many values
 
 
 METRIC_NAMES = ("bump", "bump_signed", "stuck_time", "overshoot", "rms", "bump_true",

@@ -525,12 +525,23 @@ def test_repeated_labels_named_by_the_compensator_keys_that_differ():
                         created_utc="", samples=0, duration=0, events=[],
                         training={"train_periods": n, **({"drift": d} if d else {})},
                         metrics={}, estimates=[], config={"compensator": {"name": "lfffc"}})
-          for n, d in ((150, None), (300, None), (300, {"kind": "ramp"}))]
+          for n, d in ((150, None), (300, "without the drift: the plant as at the start"),
+                       (300, "under the evaluation's drift (ramp, +0.3 with time constant "
+                             "60 s from the start of training)"))]
     data._unique_labels(e3)
     assert [x.label for x in e3] == [
         "lfffc (trained 150 periods, trained without drift)",
         "lfffc (trained 300 periods, trained without drift)",
         "lfffc (trained 300 periods, trained under the drift)"]
+    # --train-drift start and same on a drifting plant (the reviewer's S2): both record a
+    # drift, in other words; told apart by it, not by their paths
+    for x, d in zip(e3[1:], ("without the drift: the plant as at the start",
+                             "under the evaluation's drift (ramp)"), strict=True):
+        x.label = "lf"
+        x.training = {"train_periods": 150, "drift": d}
+    data._unique_labels(e3[1:])
+    assert [x.label for x in e3[1:]] == ["lf (trained without drift)",
+                                         "lf (trained under the drift)"]
 
 
 def test_replay_provenance_lines():
@@ -1517,3 +1528,20 @@ def test_log_health_period_from_the_reversals_and_the_controller_limits(tmp_path
         bare.signals, bare.traces, {}, 0.25 + 6.0, np.asarray(CURVE), [], HealthThresholds(),
         period=period, disturbances=cfg["disturbances"], duration=12.0,
         reversals=([r.t for r in ev], [r.bump for r in ev]))
+
+
+def test_one_value_has_no_interval():
+    """A median of one evaluated reversal (a run stopped in its warm-up, whose last
+    reversal is evaluated) has no interval: resampling one value gives itself (the
+    reviewer's lugre1-k20: "1.74 [1.74, 1.74]"); nor does a factor with such a side."""
+    from fcls_cli.metrics import _stats
+
+    opts = MetricOptions()
+    one = _stats([1.74], opts)
+    assert one["median"] == 1.74 and one["n"] == 1
+    assert one["ci_lo"] is None and one["ci_hi"] is None
+    two = _stats([1.0, 2.0], opts)
+    assert two["ci_lo"] == 1.0 and two["ci_hi"] == 2.0  # the exact bootstrap's ends
+    assert data._ratio_ci([1.0, 2.0], [1.74], opts) is None
+    assert data._ratio_ci([1.74], [1.0, 2.0], opts) is None
+    assert data._ratio_ci([2.0, 2.0], [1.0, 1.0], opts) == (2.0, 2.0)

@@ -28,6 +28,7 @@ from fcls_cli.config import SECTIONS
 from fcls_cli.errors import DataError, UsageError
 from fcls_cli.health import HealthThresholds, failures, run_health
 from fcls_cli.metrics import (
+    CI_MIN_VALUES,
     MetricOptions,
     bootstrap_ratio_ci,
     evaluated_values,
@@ -666,24 +667,20 @@ def build_report(paths, baseline="none", options=None, title="", command="",
                     e.factor = None
                 else:
                     e.factor = b / bump
-                    e.factor_ci = bootstrap_ratio_ci(
-                        evaluated_values(base.metrics), evaluated_values(e.metrics),
-                        options.level, options.resamples, options.seed)
+                    e.factor_ci = _ratio_ci(evaluated_values(base.metrics),
+                                            evaluated_values(e.metrics), options)
                 bt, et = base.stat("bump_true"), e.stat("bump_true")
                 if not e.diverged and bt is not None and et:
                     e.factor_true = bt / et
-                    e.factor_true_ci = bootstrap_ratio_ci(
-                        evaluated_values(base.metrics, "bump_true"),
-                        evaluated_values(e.metrics, "bump_true"), options.level,
-                        options.resamples, options.seed)
+                    e.factor_true_ci = _ratio_ci(evaluated_values(base.metrics, "bump_true"),
+                                                 evaluated_values(e.metrics, "bump_true"),
+                                                 options)
                 for d in ("+", "-"):
                     bd, ed = base.stat("bump", direction=d), e.stat("bump", direction=d)
                     if not e.diverged and bd is not None and ed:
-                        ci = bootstrap_ratio_ci(
-                            evaluated_values(base.metrics, direction=d),
-                            evaluated_values(e.metrics, direction=d), options.level,
-                            options.resamples, options.seed)
-                        e.factor_dir[d] = (bd / ed, *ci)
+                        ci = _ratio_ci(evaluated_values(base.metrics, direction=d),
+                                       evaluated_values(e.metrics, direction=d), options)
+                        e.factor_dir[d] = (bd / ed, *(ci or (None, None)))
             if base.diverged:
                 sc.notes.append("the baseline run stopped early: factors are not meaningful")
             if base.flagged:
@@ -769,11 +766,20 @@ def better(a, b, options):
     by the practical margin: the bootstrap interval of ``median bump(b) / median
     bump(a)`` lies above ``1 + options.margin``."""
     va, vb = evaluated_values(a.metrics), evaluated_values(b.metrics)
-    ci = bootstrap_ratio_ci(vb, va, options.level, options.resamples, options.seed)
+    ci = _ratio_ci(vb, va, options)
     return ci is not None and ci[0] > 1.0 + options.margin
 
 
 FEW_REVERSALS = 5  # evaluated reversals below which a run's intervals are said to be coarse
+
+
+def _ratio_ci(base_values, values, options):
+    """The factor's bootstrap interval, or None where a side has fewer than
+    ``CI_MIN_VALUES`` values (one value resampled is itself: a zero-width interval)."""
+    if min(len(base_values), len(values)) < CI_MIN_VALUES:
+        return None
+    return bootstrap_ratio_ci(base_values, values, options.level, options.resamples,
+                              options.seed)
 
 
 def rank(entries, options):
@@ -862,8 +868,11 @@ def _choose_zoom(sc, baseline):
 def _training_key(training):
     """A replay's training options as text, for telling repeated labels apart."""
     t = training or {}
+    # replay.training_drift's record: "under the evaluation's drift ..." (--train-drift
+    # same) or "without the drift: ..." (start, the default), absent without a drift
+    under = str(t.get("drift") or "").startswith("under")
     return {"periods": int(t.get("train_periods") or 0),
-            "drift": "trained under the drift" if t.get("drift") else "trained without drift"}
+            "drift": "trained under the drift" if under else "trained without drift"}
 
 
 def _unique_labels(entries):
