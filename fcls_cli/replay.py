@@ -591,8 +591,14 @@ def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
             if reason:
                 refuse(v, reason)
                 continue
-        COMPENSATORS[v.name](cfg["compensator"], cfg["plant"], 1.0 / cfg["run"][
-            "sample_rate_hz"], ref.period).pack()  # validate before anything runs
+        comp = COMPENSATORS[v.name](cfg["compensator"], cfg["plant"], 1.0 / cfg["run"][
+            "sample_rate_hz"], ref.period)
+        if v in learning and saved is not None:  # the saved weights fit this network
+            try:
+                comp.load_state(saved[0])
+            except UsageError as exc:
+                raise DataError(f"{weights}: {exc} (--weights for {v.label})") from None
+        comp.pack()  # validate before anything runs
     # training first: a learning compensator that learns nothing is known before any
     # replay is written, so every replay log records what did not run
     trained = {}

@@ -80,6 +80,16 @@ def test_weights_from_a_log(sine_log, tmp_path):
     assert first == pytest.approx(np.sqrt(np.mean(w_a ** 2)))
     assert json.loads(read_log(b / "lfffc.h5").attrs["training"])["weights_from"].endswith(
         "lfffc.h5")
+    # weights that do not fit: a data error naming the file (exit 1), before anything runs
+    c = tmp_path / "c"
+    assert cli("compensate", sine_log, "-o", c, "--compensator", "lugre1").exit_code == 0
+    for src, comp, why in ((c / "lugre1.h5", "lfffc", "holds no B-spline weights"),
+                           (a / "lfffc.h5", "lfffc2", "network with other spline centres")):
+        r = cli("compensate", sine_log, "-o", tmp_path / "d", "--compensator", comp,
+                "--weights", src)
+        assert r.exit_code == 1, r.output
+        assert r.output.startswith(f"fcls: error: {src}: ") and why in r.output
+        assert r.output.count("\n") == 1 and not (tmp_path / "d").exists()
 
 
 def test_every_compensator_on_a_rig_like_run(rig_like_log, tmp_path):
