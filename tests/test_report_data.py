@@ -203,6 +203,12 @@ def test_csv_rows_take_each_column_from_its_own_statistic(report):
         assert r["bump_pos"] == bd["+"]["bump"]["median"]
         assert r["bump_neg"] == bd["-"]["bump"]["median"]
         assert r["bump_pos"] != r["bump_neg"]
+        for d, name in (("+", "pos"), ("-", "neg")):  # the true velocity's, per direction
+            t = bd[d]["bump_true"]
+            assert (r[f"bump_true_{name}"], r[f"bump_true_{name}_ci_lo"],
+                    r[f"bump_true_{name}_ci_hi"]) == (t["median"], t["ci_lo"], t["ci_hi"])
+            assert t["ci_lo"] <= t["median"] <= t["ci_hi"]
+        assert r["bump_true_pos"] != r["bump_true_neg"]
         assert r["bump_signed"] == s["bump_signed"]["median"]
         assert r["stuck_time"] == s["stuck_time"]["median"]
         assert r["overshoot"] == s["overshoot"]["median"]

@@ -968,7 +968,9 @@ CSV_COLUMNS = ("scenario", "label", "compensator", "family", "median_bump", "bum
                "corner_inside", "corner_bump", "factor_true_ci_lo", "factor_true_ci_hi",
                "bump_true_ci_lo", "bump_true_ci_hi", "bump_pos_ci_lo", "bump_pos_ci_hi",
                "bump_neg_ci_lo", "bump_neg_ci_hi", "factor_pos_ci_lo", "factor_pos_ci_hi",
-               "factor_neg_ci_lo", "factor_neg_ci_hi")
+               "factor_neg_ci_lo", "factor_neg_ci_hi", "bump_true_pos", "bump_true_pos_ci_lo",
+               "bump_true_pos_ci_hi", "bump_true_neg", "bump_true_neg_ci_lo",
+               "bump_true_neg_ci_hi")
 
 
 def to_csv_rows(report):
@@ -1004,4 +1006,7 @@ def to_csv_rows(report):
                 row[f"bump_{name}_ci_hi"] = e.stat("bump", "ci_hi", direction=d)
                 lo_hi = e.factor_dir[d][1:] if d in e.factor_dir else (None, None)
                 row[f"factor_{name}_ci_lo"], row[f"factor_{name}_ci_hi"] = lo_hi
+                for part in ("median", "ci_lo", "ci_hi"):  # on the true velocity too
+                    key = f"bump_true_{name}" + ("" if part == "median" else f"_{part}")
+                    row[key] = e.stat("bump_true", part, direction=d)
     return rows
