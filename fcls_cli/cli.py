@@ -356,7 +356,7 @@ Examples:
   fcls compensate rig.h5 --params params.toml -o replay/ --compensator coulomb \\
       --compensator "coulomb-all=coulomb:tanh_gain=4,margin=4,two_directions=true"
   fcls compensate rig.h5 --params params.toml --open-loop --compensator coulomb -o est/
-  fcls compensate runs.h5 --params params.toml --run 2 --set controller.K=0.005 \
+  fcls compensate runs.h5 --params params.toml --run 2 --set controller.K=0.005 \\
       --set controller.tau_I=0.01 --period 2.6 -o replay2/
 """
 

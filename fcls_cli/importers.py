@@ -51,6 +51,7 @@ PLANT_KEYS = ("J", "Km", "Fc", "Fs", "vs", "sigma0", "sigma1", "sigma2")
 MAPPING_SECTIONS = ("columns", "calibration", "import", *RIG_SECTIONS)
 IMPORT_KEYS = ("rate_hz", "delimiter")
 DEFAULT_RATE_HZ = 1000.0
+MIN_RATE_HZ = 50.0  # a time column slower than this is a unit error unless the rate is stated
 JITTER = 0.01  # tolerated sample-interval deviation of a t column (fraction of the median)
 GAP = 1.5  # an interval this many median intervals or more is a gap
 RATE_TOL = 1e-3  # stated rate vs t, and the runs of one log among themselves (relative)
@@ -491,6 +492,13 @@ def _assemble(runs, rig, rate_source, cols, cal, experiment, title, mapping):
                             f"({first.layout[0]}); the runs of one log need the same columns")
     if first.rate_t is not None:
         rate = stated if stated is not None else first.rate_t
+        if stated is None and rate < MIN_RATE_HZ:
+            # a time column in ms or in samples reads as 1 Hz: a loop's log at 1 kHz
+            # then holds 17 minutes per second, and identify fits nonsense
+            raise DataError(f"{first.path}: t gives {rate:.4g} Hz, far below a 1 kHz "
+                            f"loop's (under {MIN_RATE_HZ:g} Hz): is t in ms or in samples? "
+                            "state its unit ([calibration.t] gain = 0.001), or for a log "
+                            "really sampled this slowly its rate (run.sample_rate_hz)")
         for r in runs:
             if stated is not None and abs(r.rate_t / stated - 1.0) > RATE_TOL:
                 raise DataError(f"{r.path}: t gives {r.rate_t:.7g} Hz, the stated sample "

@@ -632,6 +632,9 @@ def compensate(log_path, out_dir, variants=None, params_file=None, sets=(),
             cfg, target = cfgs[v.label], targets[v.label]
             state, training, curve = trained.get(v.label, (None, {}, {}))
             if isinstance(training.get("early_stop"), dict):
+                # the rate it trained with, for the record (the replay's config has 0)
+                training["early_stop"]["learning_rate"] = cfg["compensator"].get(
+                    "learning_rate")
                 cfg = frozen(cfg)
             result = _replay_one(log, ref, v, cfg, state, curve, open_loop, progress)
             if v in learning and not np.any(result.signals["u_comp"] != 0.0):

@@ -58,7 +58,10 @@ def test_the_rule_stands_where_no_probe_is_lower():
     first, kept, calls = walk(best=1.0)
     assert kept is first and calls == []
     assert kept.estimates["sigma1"].value == RULE
-    assert kept.notes == []  # no pass was run: nothing to say
+    assert kept.notes == []  # no pass was run: nothing to print, but the source says why
+    assert kept.estimates["sigma1"].source.endswith(
+        "(zeta 1): 0.5 x: 0.0196 (probe), 1 x: 0.01, 2 x: 0.0196 (probe): none 5 % below the "
+        "rule's, so the rule's is kept")
 
 
 def test_one_pass_at_the_lower_probe_then_the_finer_probes_stop_it():
@@ -90,6 +93,7 @@ def test_a_pass_that_is_not_lower_keeps_the_rule_and_says_so():
     assert calls == [0.5]
     assert kept.estimates["sigma1"].value == RULE
     assert kept.notes[-1].startswith("sigma1: the damping rule's kept;")
+    assert kept.estimates["sigma1"].source.endswith("the passes elsewhere were not lower")
     assert "0.5 x: 0.0602" in kept.notes[-1]  # the pass's own error, not its probe's
 
 

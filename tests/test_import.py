@@ -284,6 +284,27 @@ def test_rate_without_and_with_t(tmp_path, mapping):
                  tmp_path / "c.h5"), 1, long, "drifts")
 
 
+def test_time_in_ms_is_not_taken_for_seconds(tmp_path, mapping):
+    """A time column in ms (a held-out trial's export) read as seconds gave a "1 Hz" log
+    with exit 0; it is a data error naming the file and the fix, and the fix works."""
+    rows = raw_rows(200)
+    rows[:, 0] *= 1000.0  # ms
+    src = write_csv(tmp_path / "ms.csv", rows)
+    out = tmp_path / "ms.h5"
+    fails(invoke("import", src, "--mapping", mapping, "-o", out), 1, src, "t gives 1 Hz",
+          "[calibration.t] gain = 0.001")
+    assert not out.exists()
+    m = tmp_path / "ms.toml"
+    m.write_text(mapping.read_text() + "\n[calibration.t]\ngain = 0.001\n")
+    r = invoke("import", src, "--mapping", m, "-o", out)
+    assert r.exit_code == 0, r.output
+    assert read_log(out).attrs["sample_rate_hz"] == pytest.approx(1000.0)
+    # a log really sampled that slowly, with its rate stated, is taken as it is
+    r = invoke("import", src, "--mapping", mapping, "--set", "run.sample_rate_hz=1",
+               "-o", tmp_path / "slow.h5")
+    assert r.exit_code == 0, r.output
+
+
 @pytest.mark.parametrize("case, needle", [
     ("gap", "gap"), ("duplicate", "repeats"), ("decreasing", "decreases"),
     ("jitter", "not uniform")])

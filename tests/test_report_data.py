@@ -548,6 +548,16 @@ def test_repeated_labels_named_by_the_compensator_keys_that_differ():
     data._unique_labels(e3[1:])
     assert [x.label for x in e3[1:]] == ["lf (trained without drift)",
                                          "lf (trained under the drift)"]
+    # early-stopped (evaluated with learning_rate 0) against trained to the end: the
+    # early stop says which, not "learning_rate = 0"
+    for x, stop, rate in zip(e3[1:], ({}, {"periods": 91, "learning_rate": 0.1}),
+                             (0.1, 0.0), strict=True):
+        x.label = "lf"
+        x.training = {"train_periods": 300, **({"early_stop": stop} if stop else {})}
+        x.config = {"compensator": {"name": "lfffc", "learning_rate": rate}}
+    data._unique_labels(e3[1:])
+    assert [x.label for x in e3[1:]] == ["lf (not early-stopped)",
+                                         "lf (early-stopped at period 91, not learning)"]
 
 
 def test_replay_provenance_lines():

@@ -596,8 +596,10 @@ def test_lfffc_early_stopping_keeps_longer_training_within_tolerance(diverging):
     rep = make_report([d / "raw" / "none.h5", d / "raw" / "lfffc.h5", d / "long" / "lfffc.h5"],
                       d / "r.html")
     by = {e.label: e for e in rep.scenarios[0].entries}
-    assert any("learning curve ends" in f for f in by["lfffc (raw/lfffc.h5)"].flags)
-    assert not by["lfffc (long/lfffc.h5)"].flagged
+    assert any("learning curve ends" in f for f in by["lfffc (not early-stopped)"].flags)
+    stopped = by[f"lfffc (early-stopped at period {lf.training['early_stop']['periods']}, "
+                 "not learning)"]  # measured: period 91
+    assert not stopped.flagged
     assert "early stopping" in (d / "r.html").read_text()
 
 

@@ -1559,6 +1559,12 @@ def fit_damping(first, run_pass, zeta=1.0):
     if best is first:
         if len(passes) > 1:  # a pass was run and not kept
             first.notes.append(f"sigma1: the damping rule's kept; {text}")
+        why = (f"; {text}: none {100 * DAMPING_GAIN:g} % below the rule's, so the rule's is kept"
+               if len(passes) == 1 else f"; {text}: the passes elsewhere were not lower")
+        if "sigma1" in first.estimates:
+            first.estimates["sigma1"].source += why
+        elif "sigma1" in first.not_identified:
+            first.not_identified["sigma1"] += why
         return first
     est = best.estimates.get("sigma1")
     where = (f"{text}; lowest at {f_best:.3g} x, where vs and Fs were found (their standard "

@@ -871,8 +871,11 @@ def _training_key(training):
     # replay.training_drift's record: "under the evaluation's drift ..." (--train-drift
     # same) or "without the drift: ..." (start, the default), absent without a drift
     under = str(t.get("drift") or "").startswith("under")
+    stop = t.get("early_stop")
     return {"periods": int(t.get("train_periods") or 0),
-            "drift": "trained under the drift" if under else "trained without drift"}
+            "drift": "trained under the drift" if under else "trained without drift",
+            "stop": (f"early-stopped at period {stop.get('periods')}, not learning"
+                     if isinstance(stop, dict) else "not early-stopped")}
 
 
 def _unique_labels(entries):
@@ -884,7 +887,11 @@ def _unique_labels(entries):
     for label, same in groups.items():
         if len(same) < 2:
             continue
-        comps = [e.config.get("compensator", {}) for e in same]
+        comps = [dict(e.config.get("compensator", {})) for e in same]
+        for c, e in zip(comps, same, strict=True):  # an early stop's 0 is not a setting
+            stop = (e.training or {}).get("early_stop")
+            if isinstance(stop, dict) and "learning_rate" in stop:
+                c["learning_rate"] = stop["learning_rate"]
         keys = sorted({k for c in comps for k in c} - {"name"})
         differ = [k for k in keys if len({json.dumps(c.get(k), sort_keys=True)
                                           for c in comps}) > 1]
@@ -895,7 +902,7 @@ def _unique_labels(entries):
         # the training options of learning replays, where they differ (--train-periods,
         # --train-drift): a reviewer saw "lfffc (A_tp300/lfffc.h5)" where 300 was the point
         trains = [_training_key(e.training) for e in same]
-        t_differ = [k for k in ("periods", "drift") if len({t[k] for t in trains}) > 1]
+        t_differ = [k for k in ("periods", "drift", "stop") if len({t[k] for t in trains}) > 1]
 
         keys_of = [tuple(f"{k}={comps[j].get(k)}" for k in differ)
                    + tuple(trains[j][k] for k in t_differ) for j in range(len(same))]
@@ -905,6 +912,8 @@ def _unique_labels(entries):
                 what.append(f"trained {trains[i]['periods']} periods")
             if "drift" in t_differ:
                 what.append(trains[i]["drift"])
+            if "stop" in t_differ:
+                what.append(trains[i]["stop"])
             if not what or len(set(keys_of)) < len(same):
                 what.append("/".join(parts[i][common:]))
             e.label = f"{label} ({', '.join(what)})"
