@@ -39,8 +39,9 @@ def result_at(f, err, factor, sigma1_source="damping rule sigma1 = ..., zeta = 1
     return r
 
 
-def walk(best, pass_error=None, stand_in=False):
-    """Run fit_damping on the landscape; returns (first, kept result, factors run)."""
+def walk(best, pass_error=None, stand_in=False, fine_first=False):
+    """Run fit_damping on the landscape; returns (first, kept result, factors run).
+    ``fine_first``: the rule's pass probes x/÷ SIGMA1_FINE as well (as step 3 does)."""
     err = landscape(best)
     calls = []
 
@@ -51,6 +52,9 @@ def walk(best, pass_error=None, stand_in=False):
         return result_at(f, pass_error or err, damping.factor, "from the slips", stand_in)
 
     first = result_at(1.0, err, P.SIGMA1_FACTOR, stand_in=stand_in)
+    if fine_first:
+        first.steps[0].diagnostics["sigma1_probe"].update(
+            {f: (0.02, err(f)) for f in (1.0 / P.SIGMA1_FINE, P.SIGMA1_FINE)})
     return first, P.fit_damping(first, run_pass), calls
 
 
@@ -77,6 +81,16 @@ def test_one_pass_at_the_lower_probe_then_the_finer_probes_stop_it():
     assert "0.5 x: 0.0102" in est.source and "2 x: 0.0545 (probe)" in est.source
     assert "zeta 1)" in est.source
     assert kept.notes[-1].startswith("sigma1 0.025 N m s/rad from the slips (0.5 x")
+
+
+def test_the_rules_fine_probes_catch_a_minimum_between():
+    # lowest at 0.6 x (trial 19's Q1): 0.5 x (0.01067) and 0.707 x (0.01054) both lower
+    # than the rule's (0.01522); the lowest, 0.707 x, is run; its probes (0.5 x, 1 x) are
+    # not 5 % lower
+    _, kept, calls = walk(best=0.6, fine_first=True)
+    assert calls == [round(1 / math.sqrt(2), 6)]
+    assert kept.estimates["sigma1"].value == pytest.approx(RULE / math.sqrt(2))
+    assert "1.41 x: 0.0247 (probe)" in kept.estimates["sigma1"].source
 
 
 def test_the_walk_goes_on_in_finer_steps_while_the_error_falls():

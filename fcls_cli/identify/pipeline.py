@@ -46,8 +46,9 @@ SIGMA1_FACTOR = 2.0  # Fs's and vs's standard errors: the match and the slips' m
 # sigma1 x/÷ this (zeta 0.5 to 2)
 SIGMA1_XATOL = 0.02  # ... that minimum's tolerance in ln vs (Brent within a step)
 # the bristle damping from the slips (open loop): the identification is run again with
-# sigma1 at the damping-ladder point whose slip error is lowest, x/÷ SIGMA1_FACTOR from the
-# damping rule's, then x/÷ SIGMA1_FINE from there, while the slip error falls by DAMPING_GAIN
+# sigma1 at the damping-ladder point whose slip error is lowest, x/÷ SIGMA1_FACTOR or
+# SIGMA1_FINE from the damping rule's, then x/÷ SIGMA1_FINE from there, while the slip
+# error falls by DAMPING_GAIN
 SIGMA1_FINE, DAMPING_GAIN, DAMPING_PASSES = math.sqrt(2.0), 0.05, 3
 DAMPING_RANGE = (1.0 / 8.0, 8.0)  # ... within this multiple of the damping rule's sigma1
 VS_ALLOW = 2.0  # vs not singled out: the vs whose slip error is within this x the best ...
@@ -1031,6 +1032,12 @@ def identify_pass(exps, inputs, notes, assume, opt, damping=Damping()):
             moved = [vs_at_sigma1(vs, f) for f in damp]
             diag["slip_error"], diag["sigma1_base"] = c_min, plant["sigma1"]
             diag["sigma1_probe"] = {f: m for f, m in zip(damp, moved, strict=True) if m}
+            if damping.sigma1 is None:  # the rule's pass: x/÷ SIGMA1_FINE too (trial 19's
+                # Q1, sigma1 0.6 x the rule's: 0.5 x was above the rule's, between lower)
+                for f in (1.0 / SIGMA1_FINE, SIGMA1_FINE):
+                    m = vs_at_sigma1(vs, f)
+                    if m:
+                        diag["sigma1_probe"][f] = m
         where = ", ".join(dict.fromkeys(e.path for e, *_ in getattr(wins, "items", [])))
         where = where or r3[0].path
         how = ("closed loop, multiple shooting, " + ("encoder position error, best "
@@ -1506,8 +1513,9 @@ def fit_damping(first, run_pass, zeta=1.0):
     sigma1 is not identifiable directly (the damping rule's, zeta 1, by default), but the
     slips' timing depends on it (trial 18's A, zeta 0.4: vs -25 % at the rule's, -4 % at
     the truth; ``DEV_A`` at zeta 0.4: vs not identified at the rule's, -1 % at the truth).
-    Where the slips' error at the minimum with sigma1 x/÷ ``SIGMA1_FACTOR`` (step 3's
-    probes) is ``DAMPING_GAIN`` below the error at the rule's, the identification is run
+    Where the slips' error at the minimum with sigma1 x/÷ ``SIGMA1_FACTOR`` or x/÷
+    ``SIGMA1_FINE`` (step 3's probes; the lowest of the four) is ``DAMPING_GAIN`` below
+    the error at the rule's, the identification is run
     again at that sigma1 (a whole pass, so Fs, vs and the Fc scale are found at it, as
     ``--assume sigma1`` would), then probed x/÷ ``SIGMA1_FINE`` and walked on while each new
     pass's slip error falls by ``DAMPING_GAIN``; at most ``DAMPING_PASSES`` passes more,
@@ -1536,21 +1544,23 @@ def fit_damping(first, run_pass, zeta=1.0):
         return first
     best, f_best = first, 1.0
     passes = {1.0: c}  # factor on the rule's sigma1 -> the slip error of a whole pass there
-    probes = {f: err for f, (_vs, err) in probe.items()}  # ... of step 3's probes
+    probes = {round(f, 6): err for f, (_vs, err) in probe.items()}  # ... step 3's probes
     for _ in range(DAMPING_PASSES):
         k = min(probe, key=lambda q: probe[q][1])
         f_new = f_best * k
+        key = round(f_new, 6)  # the ladder's points (0.707 x 0.707 and 0.5 are one)
         if not probe[k][1] < (1.0 - DAMPING_GAIN) * c \
                 or not DAMPING_RANGE[0] * 0.999 <= f_new <= DAMPING_RANGE[1] * 1.001 \
-                or any(math.isclose(f_new, t) for t in passes):
+                or key in passes:
             break
         got = run_pass(Damping(rule * f_new, SIGMA1_FINE))
         c_new, probe_new = slip_error(got)
-        passes[f_new] = math.inf if c_new is None else c_new
+        passes[key] = math.inf if c_new is None else c_new
         if c_new is None or not c_new < (1.0 - DAMPING_GAIN) * c:
             break
         best, f_best, c, probe = got, f_new, c_new, probe_new
-        probes.update({f_best * f: err for f, (_vs, err) in probe.items()})
+        for f, (_vs, err) in probe.items():  # the latest pass's probe of a point counts
+            probes[round(f_best * f, 6)] = err
     ladder = ", ".join(f"{f:.3g} x: {passes[f]:.3g}" if f in passes else
                        f"{f:.3g} x: {probes[f]:.3g} (probe)"
                        for f in sorted(set(passes) | set(probes)))
