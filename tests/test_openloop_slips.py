@@ -229,15 +229,16 @@ def test_vs_where_the_experiments_friction_levels_differ(tmp_path):
 
 @pytest.mark.slow
 def test_vs_uncertainty_carries_the_unknown_bristle_damping(tmp_path):
-    """RIG_LIKE with light bristle damping (zeta 0.6; the damping rule assumes 1): the
-    slips are re-simulated with the rule's sigma1, and their minimum is biased (held-out
-    trial 18, zeta 0.4: vs -25 % at a 2 % standard error; -4 % with the true sigma1).
-    vs's standard error now carries the minimum's move under sigma1 x/÷ 2 and covers
-    the error.
+    """RIG_LIKE with light bristle damping (zeta 0.6; the damping rule assumes 1). At the
+    rule's sigma1 the slips' minimum is biased (measured before session 16: vs -13.2 % at
+    a 27 % standard error that carried sigma1 x/÷ 2; held-out trial 18, zeta 0.4: vs -25 %).
+    The rule's pass probes sigma1 x/÷ 2 and x/÷ √2; the 0.707 x probe is lower, so the
+    identification runs again there (``fit_damping``), and vs's standard error carries
+    sigma1 x/÷ √2.
 
-    Measured: vs -13.2 %, standard error 27 % (sigma1 x/÷ 2 moves the minimum to 0.0171 /
-    0.0106 rad/s). At zeta 0.4 this set's slips put the minimum at the range's edge: vs
-    is reported as not identified.
+    Measured (session 16): slip error 0.00816 at the rule's, 0.00207 at 0.707 x (probes
+    0.5 x 0.0111, 1.41 x 0.0216); sigma1 +20.1 %, vs -6.5 % (se 18.2 %), Fs_pos / Fs_neg
+    -0.0 % / -0.2 %.
     """
     import dataclasses
 
@@ -251,10 +252,12 @@ def test_vs_uncertainty_carries_the_unknown_bristle_damping(tmp_path):
     doc = tomllib.loads(out.read_text())
     vs, se = doc["plant"].get("vs"), doc["uncertainty"].get("vs")
     assert vs is not None, doc["not_identified"].get("vs")
-    assert "with sigma1 (the damping rule's, not identified) x/÷ 2 the minimum moves to" \
-        in doc["source"]["vs"]
-    assert abs(vs / t.vs - 1) <= 2.0 * se / t.vs, (vs, se)  # measured 0.49 se
-    assert se / vs < 0.5, se  # measured 0.32 of the value
+    assert "lowest at 0.707 x" in doc["source"]["sigma1"], doc["source"]["sigma1"]
+    assert abs(doc["plant"]["sigma1"] / t.sigma1 - 1) < 0.3  # measured +20.1 %
+    assert "x/÷ 1.41 the minimum moves to" in doc["source"]["vs"]
+    assert abs(vs / t.vs - 1) < 0.10, vs  # measured -6.5 % (-13.2 % at the rule's)
+    assert abs(vs - t.vs) <= 2.0 * se, (vs, se)  # measured 0.36 se
+    assert se / vs < 0.5, se  # measured 0.19 of the value
 
 
 @pytest.mark.slow
