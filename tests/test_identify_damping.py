@@ -120,15 +120,13 @@ def test_the_walk_is_bounded_by_its_passes_and_its_range(monkeypatch):
     assert kept.estimates["sigma1"].value == pytest.approx(8.0 * RULE)
 
 
-def test_with_sigma0_a_stand_in_the_damping_is_a_stand_in_too():
-    # sigma0 not resolvable: the slips ran on step 4's bound and its rule's sigma1 (the
-    # base in step 3's diagnostics); the walk is the same, sigma1 stays not identified
-    _, kept, calls = walk(best=0.45, stand_in=True)
-    assert calls == [0.5]
-    assert "sigma1" not in kept.estimates
-    why = kept.not_identified["sigma1"]
-    assert why.startswith("follows from sigma0") and "lowest at 0.5 x" in why
-    assert kept.notes[-1].endswith("a stand-in: sigma0 is not identified")
+def test_with_sigma0_a_stand_in_the_damping_is_not_fitted():
+    # sigma0 not resolvable: the slips ran on step 4's bound and its rule's sigma1; a
+    # damping fitted there would be a stand-in on a stand-in (make bench's 40 logs: a
+    # second pass at 1.41 x, identify 71 s against the 60 s target), so none is run
+    first, kept, calls = walk(best=0.45, stand_in=True)
+    assert calls == [] and kept is first
+    assert kept.not_identified["sigma1"].startswith("follows from sigma0")
 
 
 @pytest.mark.parametrize("damage", ["no step 3", "no slip error", "no probes", "no base",

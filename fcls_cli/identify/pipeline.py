@@ -1032,8 +1032,9 @@ def identify_pass(exps, inputs, notes, assume, opt, damping=Damping()):
             moved = [vs_at_sigma1(vs, f) for f in damp]
             diag["slip_error"], diag["sigma1_base"] = c_min, plant["sigma1"]
             diag["sigma1_probe"] = {f: m for f, m in zip(damp, moved, strict=True) if m}
-            if damping.sigma1 is None:  # the rule's pass: x/÷ SIGMA1_FINE too (trial 19's
-                # Q1, sigma1 0.6 x the rule's: 0.5 x was above the rule's, between lower)
+            if damping.sigma1 is None and opt.fit_damping and val("sigma0") is not None:
+                # the rule's pass: x/÷ SIGMA1_FINE too (trial 19's Q1, sigma1 0.6 x the
+                # rule's: 0.5 x was above the rule's, between lower)
                 for f in (1.0 / SIGMA1_FINE, SIGMA1_FINE):
                     m = vs_at_sigma1(vs, f)
                     if m:
@@ -1540,7 +1541,9 @@ def fit_damping(first, run_pass, zeta=1.0):
     c, probe = slip_error(first)
     s3 = next((s for s in first.steps if s.step == 3 and s.diagnostics), None)
     rule = s3.diagnostics.get("sigma1_base") if s3 is not None else None
-    if c is None or not probe or not rule or rule <= 0:
+    if c is None or not probe or not rule or rule <= 0 or "sigma1" not in first.estimates:
+        # no sigma1 without sigma0: a damping fitted on step 4's bound would be a second
+        # stand-in, and on make bench's 40 logs it doubled identify's time (71 s, target 60)
         return first
     best, f_best = first, 1.0
     passes = {1.0: c}  # factor on the rule's sigma1 -> the slip error of a whole pass there
