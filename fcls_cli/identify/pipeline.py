@@ -91,7 +91,6 @@ class Damping:
 
     sigma1: float | None = None  # None: the damping rule's (zeta)
     factor: float = SIGMA1_FACTOR  # its uncertainty: standard errors carry sigma1 x/÷ this
-    source: str = ""  # where the value came from (for [source])
 
 
 @dataclass
@@ -1025,20 +1024,18 @@ def identify_pass(exps, inputs, notes, assume, opt, damping=Damping()):
         damp = (1.0 / damping.factor, damping.factor)
         moved = None  # the slips' minimum with sigma1 x/÷ damping.factor: (vs, error) each
         if kind == "open" and fs and np.isfinite(c_min) and "sigma1" not in assume \
+                and opt.fit_damping and val("sigma0") is not None \
                 and plant.get("sigma1", 0.0) > 0 and lg_lo < g < lg_hi:
             # open loop the slips see the bristle damping (trial 18: zeta 0.4, vs -25 % at
             # the rule's, -4 % at the truth): their error there decides whether the
-            # identification is run again at another sigma1 (fit_damping)
-            moved = [vs_at_sigma1(vs, f) for f in damp]
+            # identification is run again at another sigma1 (fit_damping); the rule's pass
+            # probes x/÷ SIGMA1_FINE too (trial 19's Q1, sigma1 0.6 x the rule's: 0.5 x was
+            # above the rule's, between lower)
+            fine = (1.0 / SIGMA1_FINE, SIGMA1_FINE) if damping.sigma1 is None else ()
+            got = {f: vs_at_sigma1(vs, f) for f in damp + fine}
+            moved = [got[f] for f in damp]
             diag["slip_error"], diag["sigma1_base"] = c_min, plant["sigma1"]
-            diag["sigma1_probe"] = {f: m for f, m in zip(damp, moved, strict=True) if m}
-            if damping.sigma1 is None and opt.fit_damping and val("sigma0") is not None:
-                # the rule's pass: x/÷ SIGMA1_FINE too (trial 19's Q1, sigma1 0.6 x the
-                # rule's: 0.5 x was above the rule's, between lower)
-                for f in (1.0 / SIGMA1_FINE, SIGMA1_FINE):
-                    m = vs_at_sigma1(vs, f)
-                    if m:
-                        diag["sigma1_probe"][f] = m
+            diag["sigma1_probe"] = {f: m for f, m in got.items() if m}
         where = ", ".join(dict.fromkeys(e.path for e, *_ in getattr(wins, "items", [])))
         where = where or r3[0].path
         how = ("closed loop, multiple shooting, " + ("encoder position error, best "
@@ -1480,10 +1477,6 @@ def identify_pass(exps, inputs, notes, assume, opt, damping=Damping()):
     if "sigma1" in result.not_identified and "sigma0" in result.not_identified:
         result.not_identified["sigma1"] = "follows from sigma0 (damping rule), which is not " \
                                           "identified"
-        if damping.sigma1 is not None:  # the slips' stand-in (fit_damping adds the ladder)
-            result.not_identified["sigma1"] += (
-                f"; the simulations used {damping.sigma1:.3g} N m s/rad, where the slips' "
-                "error is lowest")
     result.steps.sort(key=lambda s: s.step)
     result.checks = checks(result.plant())
     if result.checks.get("passivity") is False:
@@ -1572,24 +1565,16 @@ def fit_damping(first, run_pass, zeta=1.0):
     if best is first:
         if len(passes) > 1:  # a pass was run and not kept
             first.notes.append(f"sigma1: the damping rule's kept; {text}")
-        why = (f"; {text}: none {100 * DAMPING_GAIN:g} % below the rule's, so the rule's is kept"
-               if len(passes) == 1 else f"; {text}: the passes elsewhere were not lower")
-        if "sigma1" in first.estimates:
-            first.estimates["sigma1"].source += why
-        elif "sigma1" in first.not_identified:
-            first.not_identified["sigma1"] += why
+        first.estimates["sigma1"].source += (
+            f"; {text}: none {100 * DAMPING_GAIN:g} % below the rule's, so the rule's is kept"
+            if len(passes) == 1 else f"; {text}: the passes elsewhere were not lower")
         return first
-    est = best.estimates.get("sigma1")
-    where = (f"{text}; lowest at {f_best:.3g} x, where vs and Fs were found (their standard "
-             f"errors carry sigma1 x/÷ {SIGMA1_FINE:.3g})")
-    if est is not None:
-        est.source = where
-    elif "sigma1" in best.not_identified:  # sigma0 a stand-in: so is this damping
-        best.not_identified["sigma1"] += f" ({where})"
+    best.estimates["sigma1"].source = (
+        f"{text}; lowest at {f_best:.3g} x, where vs and Fs were found (their standard "
+        f"errors carry sigma1 x/÷ {SIGMA1_FINE:.3g})")
     best.notes.append(f"sigma1 {rule * f_best:.3g} N m s/rad from the slips ({f_best:.3g} x "
                       f"the damping rule's; slip error {c:.3g}, {passes[1.0]:.3g} at the "
-                      f"rule's)" + ("" if est is not None else
-                                    ", a stand-in: sigma0 is not identified"))
+                      f"rule's)")
     return best
 
 
